@@ -1,0 +1,1 @@
+"""ManiSkill tasks of the FMB suite, one task per module."""

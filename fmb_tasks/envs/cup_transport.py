@@ -1,0 +1,354 @@
+"""FMB-CupTransport-v1: carry a liquid-filled cup to a raised platform without spilling."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from mani_skill.agents.robots.panda.panda_wristcam import PandaWristCam
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
+
+from fmb_tasks.envs.scene_builder import (
+    ROBOT_BASE_POSE,
+    ROBOT_REST_QPOS,
+    CupTransportSceneBuilder,
+)
+from fmb_tasks.language import MAX_TOKENS, tokenize
+from fmb_tasks.splits import SPLITS, EpisodeConfig, check_split, episode_config, num_configs
+
+SPILL_TOLERANCE = 0.05  # success needs less than 5% of the particles spilled (paper)
+UPRIGHT_TOLERANCE_DEG = 10.0  # a placed cup must stand within 10 deg of vertical
+PLACE_HEIGHT_TOLERANCE = 0.01  # m between the cup's outer bottom and the platform top
+CUP_REST_SPEED = 0.05  # m/s; a cup moving faster is not "resting" on the platform
+
+# Episode accumulators kept in the state dict so a replay from env states reproduces them:
+# [steps, orientation_error, max_tilt, jerk_sq_sum, jerk_count, ever_grasped, prev_tilt,
+#  3 x TCP history (9 values)].
+_ACC_SIZE = 16
+
+
+@register_env("FMB-CupTransport-v1", max_episode_steps=300)
+class CupTransportEnv(BaseEnv):
+    """**Task Description:**
+    Grasp a cup filled with liquid, carry it to a raised platform and put it down upright
+    without spilling. The whole trajectory matters: tilt, jerk and sloshing are all scored.
+
+    **Randomizations** (fixed per config index of each split, see ``fmb_tasks.splits``):
+    - the cup: five procedural families (tumbler, pint glass, beer mug, stemless wine glass,
+      can), each with its own radius, height, taper, wall and base thickness, handle;
+    - the cup's position on the table and its yaw; the fill level;
+    - the platform's position, height, size and colour; table texture, lighting, background;
+    - the robot's initial joint positions (Gaussian noise, from the reset seed).
+
+    **Success Conditions:**
+    - the cup stands on the platform (its bottom within 1 cm of the top, inside the footprint,
+      at rest), upright within 10 deg, released by the gripper, the robot static, and less
+      than 5% of the liquid spilled.
+
+    **Goal Specification:**
+    - the platform's top-centre position (``goal_pos``) and a language instruction naming the
+      cup and the platform's colour (``info["instruction"]``, token ids in the obs extras).
+    """
+
+    SUPPORTED_ROBOTS = ["panda_wristcam"]
+    SUPPORTED_REWARD_MODES = ("dense", "normalized_dense", "sparse", "none")
+    agent: PandaWristCam
+
+    def __init__(
+        self,
+        *args: Any,
+        split: str = "train",
+        robot_uids: str = "panda_wristcam",
+        robot_init_qpos_noise: float = 0.02,
+        num_envs: int = 1,
+        reconfiguration_freq: int | None = None,
+        **kwargs: Any,
+    ) -> None:
+        check_split(split)
+        if robot_uids not in self.SUPPORTED_ROBOTS:
+            raise ValueError(f"unsupported robot {robot_uids!r}; valid: {self.SUPPORTED_ROBOTS}")
+        self.split = split
+        self.robot_init_qpos_noise = robot_init_qpos_noise
+        self.episode_configs: list[EpisodeConfig] = []
+        self._pending_configs: dict[int, EpisodeConfig] = {}
+        if reconfiguration_freq is None:
+            # Every episode may bring a different cup, so a single env rebuilds its scene at
+            # every reset; parallel envs rebuild only when the requested configs need it.
+            reconfiguration_freq = 1 if num_envs == 1 else 0
+        super().__init__(*args, robot_uids=robot_uids, num_envs=num_envs,
+                         reconfiguration_freq=reconfiguration_freq, **kwargs)
+
+    # ------------------------------------------------------------------ configuration --
+    @property
+    def _default_sim_config(self) -> SimConfig:
+        return SimConfig(sim_freq=100, control_freq=20, gpu_memory_config=GPUMemoryConfig(
+            max_rigid_contact_count=2**21, max_rigid_patch_count=2**19))
+
+    @property
+    def _default_sensor_configs(self) -> list[CameraConfig]:
+        pose = sapien_utils.look_at(eye=[0.45, 0.0, 0.45], target=[-0.12, 0.0, 0.05])
+        return [CameraConfig("front_camera", pose, 128, 128, np.deg2rad(75), 0.01, 10)]
+
+    @property
+    def _default_human_render_camera_configs(self) -> CameraConfig:
+        pose = sapien_utils.look_at([0.55, 0.65, 0.55], [-0.05, 0.0, 0.08])
+        return CameraConfig("render_camera", pose, 512, 512, 1.0, 0.01, 10)
+
+    # ---------------------------------------------------------------------- episodes --
+    def reset(self, seed: int | list[int] | None = None, options: dict | None = None):
+        """ManiSkill's reset, plus ``options["config_index"]`` to pick a split's config.
+
+        Without ``config_index`` an episode uses config ``episode_seed % num_configs(split)``.
+        A reset whose configs need a different cup or platform than the loaded ones triggers a
+        scene rebuild, so the scene always matches the episode's config.
+        """
+        options = dict(options) if options else {}
+        env_idx = options.get("env_idx")
+        targets = (list(range(self.num_envs)) if env_idx is None
+                   else [int(i) for i in np.asarray(torch.as_tensor(env_idx).cpu())])
+        indices = self._requested_config_indices(seed, options, len(targets))
+        self._pending_configs = {}
+        if indices is not None:
+            new = {e: episode_config(self.split, int(i)) for e, i in zip(targets, indices)}
+            needs_rebuild = len(self.episode_configs) != self.num_envs or any(
+                cfg.geometry_key() != self.episode_configs[e].geometry_key()
+                for e, cfg in new.items())
+            if needs_rebuild:
+                if env_idx is not None and len(targets) != self.num_envs:
+                    raise ValueError("a partial reset (options['env_idx']) cannot change the cup "
+                                     "or platform geometry; reset all envs or keep the configs")
+                options["reconfigure"] = True
+            self._pending_configs = new
+        return super().reset(seed=seed, options=options)
+
+    def _requested_config_indices(self, seed: Any, options: dict, count: int) -> list[int] | None:
+        total = num_configs(self.split)
+        if "config_index" in options:
+            raw = np.atleast_1d(np.asarray(options["config_index"], dtype=np.int64))
+            if raw.shape != (count,):
+                raise ValueError(f"config_index must be one index per reset env ({count}), "
+                                 f"got {raw.tolist()}")
+            for i in raw:
+                if not 0 <= i < total:
+                    raise ValueError(f"config index {int(i)} out of range for split "
+                                     f"{self.split!r}: valid indices are 0..{total - 1}")
+            return raw.tolist()
+        if seed is None:
+            return None
+        seeds = np.atleast_1d(np.asarray(seed, dtype=np.int64))
+        if seeds.size == 1 and count > 1:
+            # Same derivation as BaseEnv._set_episode_rng for a single seed and many envs.
+            extra = np.random.RandomState(int(seeds[0])).randint(2**31, size=(count - 1,))
+            seeds = np.concatenate([seeds, extra])
+        return (seeds % total).tolist()
+
+    def _configs_from_episode_seed(self) -> list[EpisodeConfig]:
+        total = num_configs(self.split)
+        return [episode_config(self.split, int(s) % total) for s in self._episode_seed]
+
+    # ------------------------------------------------------------------ scene loading --
+    def _load_agent(self, options: dict) -> None:
+        super()._load_agent(options, ROBOT_BASE_POSE)
+
+    def _load_scene(self, options: dict) -> None:
+        configs = self._configs_from_episode_seed()
+        for env, config in self._pending_configs.items():
+            configs[env] = config
+        self.episode_configs = configs
+        self.scene_builder = CupTransportSceneBuilder(self.scene)
+        self.scene_builder.build(configs)
+        self.cup = self.scene_builder.cup
+        self.platform = self.scene_builder.platform
+        self.table = self.scene_builder.table
+
+    def _load_lighting(self, options: dict) -> None:
+        self.scene_builder.load_lighting(self.episode_configs, self.enable_shadow)
+
+    def _after_reconfigure(self, options: dict) -> None:
+        assets = self.scene_builder.cup_assets
+        with torch.device(self.device):
+            self.cup_bottom_radius = torch.tensor([c.cup.bottom_radius for c in
+                                                   self.episode_configs], dtype=torch.float32)
+            self.cup_height = torch.tensor([c.cup.height for c in self.episode_configs],
+                                           dtype=torch.float32)
+            self.cavity_depth = torch.tensor([float(a.cavity_heights[-1]) for a in assets],
+                                             dtype=torch.float32)
+            self.platform_half_size = torch.tensor(
+                [c.platform_half_size for c in self.episode_configs], dtype=torch.float32)
+            self.platform_height = torch.tensor(
+                [c.platform_height for c in self.episode_configs], dtype=torch.float32)
+            self.spill_fraction = torch.zeros(self.num_envs)
+            self._accumulators = torch.zeros((self.num_envs, _ACC_SIZE))
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
+        for env, config in self._pending_configs.items():
+            self.episode_configs[env] = config
+        self._pending_configs = {}
+        self._refresh_pose_tensors()
+        idx = env_idx.cpu().tolist()
+        with torch.device(self.device):
+            self.scene_builder.initialize(env_idx, [self.episode_configs[i] for i in idx])
+            noise = self._batched_episode_rng[idx].normal(
+                0, self.robot_init_qpos_noise, len(ROBOT_REST_QPOS))
+            qpos = np.asarray(noise).reshape(len(idx), -1) + ROBOT_REST_QPOS
+            qpos[:, -2:] = 0.04  # gripper fully open
+            self.agent.reset(torch.as_tensor(qpos, dtype=torch.float32))
+            self.agent.robot.set_pose(ROBOT_BASE_POSE)
+            self._accumulators[env_idx] = 0.0
+            self.spill_fraction[env_idx] = 0.0
+
+    def _refresh_pose_tensors(self) -> None:
+        """Per-episode values that may change without a rebuild (cup and platform poses)."""
+        with torch.device(self.device):
+            self.goal_pos = torch.tensor(
+                [[*c.platform_center_xy, c.platform_height] for c in self.episode_configs],
+                dtype=torch.float32)
+            self.fill_fraction = torch.tensor([c.fill_fraction for c in self.episode_configs],
+                                              dtype=torch.float32)
+            self.instruction_tokens = torch.as_tensor(
+                np.stack([tokenize(c.instruction) for c in self.episode_configs]))
+
+    # ------------------------------------------------------------------ per-step hooks --
+    @property
+    def control_dt(self) -> float:
+        return 1.0 / self.control_freq
+
+    def cup_tilt(self) -> torch.Tensor:
+        """Angle (rad) between the cup's axis and world vertical, per env."""
+        q = self.cup.pose.q
+        cos_tilt = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
+        return torch.arccos(torch.clamp(cos_tilt, -1.0, 1.0))
+
+    def _after_control_step(self) -> None:
+        super()._after_control_step()
+        if self.gpu_sim_enabled:
+            # Poses are read below; make sure the GPU buffers are current.
+            self.scene._gpu_fetch_all()
+        self._accumulate_metrics(self.cup_tilt(), self.agent.tcp.pose.p)
+
+    def _accumulate_metrics(self, tilt: torch.Tensor, tcp: torch.Tensor) -> None:
+        """Running OE (trapezoid), MTA and TS over control-step samples, matching
+        ``fmb_tasks.metrics`` applied to the ``info`` series of the same steps."""
+        acc = self._accumulators
+        dt = self.control_dt
+        steps = acc[:, 0]
+        has_prev = steps >= 1
+        acc[:, 1] += torch.where(has_prev, 0.5 * (acc[:, 6] + tilt) * dt, 0.0)
+        acc[:, 2] = torch.maximum(acc[:, 2], tilt)
+        hist = acc[:, 7:16].view(-1, 3, 3)  # oldest first
+        jerk = (tcp - 3 * hist[:, 2] + 3 * hist[:, 1] - hist[:, 0]) / dt**3
+        has_jerk = steps >= 3
+        acc[:, 3] += torch.where(has_jerk, (jerk**2).sum(-1), 0.0)
+        acc[:, 4] += has_jerk.float()
+        acc[:, 6] = tilt
+        acc[:, 7:16] = torch.cat([hist[:, 1], hist[:, 2], tcp], dim=-1)
+        acc[:, 0] += 1
+        if hasattr(self, "cup"):
+            acc[:, 5] = torch.maximum(acc[:, 5], self.agent.is_grasping(self.cup).float())
+
+    # ---------------------------------------------------------------------- evaluation --
+    def evaluate(self) -> dict[str, Any]:
+        cup_pose = self.cup.pose
+        tilt = self.cup_tilt()
+        is_grasped = self.agent.is_grasping(self.cup)
+        offset = cup_pose.p[:, :2] - self.goal_pos[:, :2]
+        inside = torch.all(offset.abs() <= (self.platform_half_size - 0.5 *
+                                            self.cup_bottom_radius)[:, None], dim=-1)
+        on_top = (cup_pose.p[:, 2] - self.platform_height).abs() <= PLACE_HEIGHT_TOLERANCE
+        resting = torch.linalg.norm(self.cup.linear_velocity, dim=-1) <= CUP_REST_SPEED
+        is_placed = inside & on_top & resting
+        is_upright = torch.rad2deg(tilt) <= UPRIGHT_TOLERANCE_DEG
+        is_released = ~is_grasped
+        is_robot_static = self.agent.is_static(0.2)
+        low_spill = self.spill_fraction < SPILL_TOLERANCE
+        acc = self._accumulators
+        return dict(
+            is_grasped=is_grasped,
+            ever_grasped=acc[:, 5] > 0,
+            is_placed=is_placed,
+            is_upright=is_upright,
+            is_released=is_released,
+            is_robot_static=is_robot_static,
+            spill_fraction=self.spill_fraction.clone(),
+            tilt_deg=torch.rad2deg(tilt),
+            tilt_rad=tilt,
+            tcp_pos=self.agent.tcp.pose.p.clone(),
+            orientation_error=acc[:, 1].clone(),
+            max_tilt_deg=torch.rad2deg(acc[:, 2]),
+            trajectory_smoothness=acc[:, 3] / torch.clamp(acc[:, 4], min=1.0),
+            success=is_placed & is_upright & is_released & is_robot_static & low_spill,
+            instruction=[c.instruction for c in self.episode_configs],
+        )
+
+    def _get_obs_extra(self, info: dict) -> dict[str, torch.Tensor]:
+        obs = dict(
+            tcp_pose=self.agent.tcp.pose.raw_pose,
+            goal_pos=self.goal_pos,
+            instruction_tokens=self.instruction_tokens,
+            is_grasped=info["is_grasped"],
+        )
+        if "state" in self.obs_mode:
+            cup_p = self.cup.pose.p
+            obs.update(
+                cup_pose=self.cup.pose.raw_pose,
+                cup_size=torch.stack([self.cup_bottom_radius, self.cup_height,
+                                      self.cavity_depth], dim=-1),
+                platform_size=torch.stack([self.platform_half_size, self.platform_height], -1),
+                tcp_to_cup_pos=cup_p - self.agent.tcp.pose.p,
+                cup_to_goal_pos=self.goal_pos - cup_p,
+                fill_fraction=self.fill_fraction,
+                spill_fraction=self.spill_fraction,
+            )
+        return obs
+
+    def grasp_point(self) -> torch.Tensor:
+        """World position of the cup's axis at 55% of its height, where a side grasp goes."""
+        axis = self.cup.pose.to_transformation_matrix()[:, :3, 2]
+        return self.cup.pose.p + axis * (0.55 * self.cup_height)[:, None]
+
+    def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict) -> torch.Tensor:
+        tcp_to_cup = torch.linalg.norm(self.grasp_point() - self.agent.tcp.pose.p, dim=-1)
+        reward = 1 - torch.tanh(5 * tcp_to_cup)
+        grasped = info["is_grasped"].float()
+        reward = reward + grasped
+        cup_to_goal = torch.linalg.norm(self.goal_pos - self.cup.pose.p, dim=-1)
+        reward = reward + grasped * (1 - torch.tanh(5 * cup_to_goal))
+        placed = info["is_placed"].float()
+        reward = reward + placed * info["is_upright"].float()
+        qvel = torch.linalg.norm(self.agent.robot.get_qvel()[..., :-2], dim=-1)
+        reward = reward + placed * info["is_released"].float() * (2 - torch.tanh(5 * qvel))
+        # Tilt and spill cost throughout, not only at the end: the task is about the path.
+        reward = reward - info["tilt_rad"] / (np.pi / 2) - 2 * info["spill_fraction"]
+        return torch.where(info["success"], torch.full_like(reward, 6.0), reward)
+
+    def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor,
+                                        info: dict) -> torch.Tensor:
+        return self.compute_dense_reward(obs=obs, action=action, info=info) / 6.0
+
+    # ------------------------------------------------------------------- state dicts --
+    def get_state_dict(self) -> dict:
+        state = super().get_state_dict()
+        state["task"] = {"accumulators": self._accumulators.clone(),
+                         "spill_fraction": self.spill_fraction.clone()}
+        return state
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None) -> None:
+        super().set_state_dict(state, env_idx)
+        task = state.get("task")
+        if task is None:
+            # Older trajectory files hold only PhysX state; keep the running accumulators.
+            return
+        idx = slice(None) if env_idx is None else env_idx
+        for key, target in (("accumulators", self._accumulators),
+                            ("spill_fraction", self.spill_fraction)):
+            if key in task:
+                value = torch.as_tensor(task[key], dtype=torch.float32, device=self.device)
+                target[idx] = value.reshape(target[idx].shape)
+
+
+__all__ = ["CupTransportEnv", "SPLITS", "MAX_TOKENS"]

@@ -1,0 +1,1 @@
+"""Policies for FMB: the scripted reference now; learned policies as they land."""

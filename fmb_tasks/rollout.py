@@ -93,6 +93,11 @@ def run_scripted_episode(split: str, config_index: int, seed: int, out_dir: Path
         )
     finally:
         env.close()
+    if out_dir is not None and video:
+        # RecordEpisode numbers its videos by episode; name it after the trajectory instead.
+        numbered = Path(out_dir) / "0.mp4"
+        if numbered.exists():
+            numbered.replace(Path(out_dir) / f"{name}.mp4")
     if out_dir is not None:
         (Path(out_dir) / f"{name}.metrics.json").write_text(json.dumps(result.to_json(),
                                                                        indent=2))

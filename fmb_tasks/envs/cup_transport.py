@@ -333,8 +333,9 @@ class CupTransportEnv(BaseEnv):
     # ------------------------------------------------------------------- state dicts --
     def get_state_dict(self) -> dict:
         state = super().get_state_dict()
+        # Every entry is (num_envs, D): ManiSkill's replay tool indexes states as 2-D arrays.
         state["task"] = {"accumulators": self._accumulators.clone(),
-                         "spill_fraction": self.spill_fraction.clone()}
+                         "spill_fraction": self.spill_fraction[:, None].clone()}
         return state
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None) -> None:

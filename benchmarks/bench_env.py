@@ -1,0 +1,81 @@
+"""Throughput of FMB-CupTransport-v1 on this machine, measured side by side in one run.
+
+Prints control steps/s for each observation mode (random pd_joint_delta_pos actions, one CPU
+env, no scene rebuild inside the timed loop), their ratio to the state mode, and the asset
+build time per cup family (cold cache vs. warm cache). Ends with one JSON line.
+
+    python benchmarks/bench_env.py --steps 200
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import tyro
+
+import fmb_tasks  # noqa: F401
+from fmb_tasks.assets.cups import CUP_FAMILIES, build_cup_asset, sample_cup_params
+
+
+@dataclass
+class Args:
+    steps: int = 200
+    """Timed control steps per observation mode (after 10 warm-up steps)."""
+    obs_modes: list[str] = field(default_factory=lambda: ["state", "rgbd"])
+    cups_per_family: int = 3
+
+
+def env_steps_per_second(obs_mode: str, steps: int) -> float:
+    env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode=obs_mode,
+                   control_mode="pd_joint_delta_pos")
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-0.3, 0.3, (steps + 10, *env.action_space.shape)).astype(np.float32)
+    for a in actions[:10]:
+        env.step(a)
+    start = time.perf_counter()
+    for a in actions[10:]:
+        env.step(a)
+    elapsed = time.perf_counter() - start
+    env.close()
+    return steps / elapsed
+
+
+def asset_build_seconds(per_family: int) -> dict[str, dict[str, float]]:
+    result = {}
+    with tempfile.TemporaryDirectory() as cache:
+        for family in CUP_FAMILIES:
+            cold, warm = [], []
+            for k in range(per_family):
+                params = sample_cup_params(family, np.random.default_rng(k), "train")
+                t0 = time.perf_counter()
+                build_cup_asset(params, Path(cache))
+                t1 = time.perf_counter()
+                build_cup_asset(params, Path(cache))
+                warm.append(time.perf_counter() - t1)
+                cold.append(t1 - t0)
+            result[family] = {"cold_s": float(np.median(cold)), "cached_s": float(np.median(warm))}
+    return result
+
+
+def main(args: Args) -> None:
+    rates = {mode: env_steps_per_second(mode, args.steps) for mode in args.obs_modes}
+    base = rates.get("state", next(iter(rates.values())))
+    print("| obs mode | control steps/s | ratio to state |\n|---|---|---|")
+    for mode, rate in rates.items():
+        print(f"| {mode} | {rate:.1f} | {rate / base:.2f} |")
+    builds = asset_build_seconds(args.cups_per_family)
+    print("\n| cup family | build (cold cache) ms | load (warm cache) ms |\n|---|---|---|")
+    for family, t in builds.items():
+        print(f"| {family} | {1e3 * t['cold_s']:.0f} | {1e3 * t['cached_s']:.1f} |")
+    print(json.dumps({"env_steps_per_s": rates, "asset_build": builds}))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

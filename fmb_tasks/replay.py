@@ -26,12 +26,13 @@ def _restore_first_states(source: Path, replayed: Path) -> None:
         for traj in dst:
             if traj not in src or "env_states" not in dst[traj]:
                 continue
-
-            def visit(name: str, node: h5py.Dataset) -> None:
-                if isinstance(node, h5py.Dataset) and name in src[traj]["env_states"]:
-                    node[0] = src[traj]["env_states"][name][0]
-
-            dst[traj]["env_states"].visititems(visit)
+            source_states = src[traj]["env_states"]
+            names: list[str] = []
+            dst[traj]["env_states"].visit(names.append)
+            for name in names:
+                node = dst[traj]["env_states"][name]
+                if isinstance(node, h5py.Dataset) and name in source_states:
+                    node[0] = source_states[name][0]
 
 
 def main(argv: list[str] | None = None) -> None:

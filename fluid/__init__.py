@@ -1,0 +1,62 @@
+"""fluid: batched Position Based Fluids (PBF) for liquid carried in moving cups.
+
+Standalone (numpy + Taichi; no SAPIEN/ManiSkill imports).  SI units throughout: metres,
+seconds, kilograms, newtons.  Poses are ``(x, y, z, qw, qx, qy, qz)`` in the world frame (SAPIEN
+convention); numpy arrays or torch tensors are accepted.
+
+Quick start::
+
+    import fluid
+    cav = fluid.CupCavity.cylinder(radius=0.035, height=0.10, wall_thickness=0.003)
+    sim = fluid.PBFFluid(cav, num_envs=4, fill_height=0.06, particle_spacing=0.005,
+                         device="cpu", cavity_offset=0.004)
+    sim.reset(cup_poses)                 # (num_envs, 7)
+    sim.step(cup_poses_next, dt=0.01)    # cup moves linearly / slerp between the two poses
+    sim.spilled_fraction(), sim.cup_wrench(), sim.liquid_mass(), sim.positions()
+
+Geometry
+    ``CupCavity.cylinder(radius, height, wall_thickness)`` or
+    ``CupCavity.from_profile(radii, heights, wall_thickness)``: inner profile, heights strictly
+    increasing from 0 (inner floor) to the rim.  The cavity frame has z along the cup axis and its
+    origin on the inner floor; ``cavity_offset`` is the inner floor's z in the cup body frame (the
+    body origin is at the outer bottom, so it is also the base thickness; if <= 0 the base is
+    ``wall_thickness`` thick).  The outer wall is the inner profile offset radially by
+    ``wall_thickness``.  Boundaries use exact signed distances to the revolved polyline.
+
+Solver (``PBFFluid``)
+    * Liquid: rho = 1000 kg/m^3, particle mass = rho * spacing^3, kernel radius h = 2 * spacing
+      (``smoothing_ratio``), poly6 density / spiky gradient kernels normalised by the rest-lattice
+      sum, compression-only density constraint, ``solver_iterations`` = 3 Jacobi iterations,
+      relaxation epsilon = 0.05 x the rest-lattice sum |grad C|^2, tensile term
+      s_corr = -k (W(r)/W(0.2 h))^4 / G0 with k = 0.1 (G0 = rest-lattice sum |grad C|^2, which
+      makes k scale free; the raw-SI k = 0.1 of the paper would be meaningless at h = 1 cm), XSPH
+      viscosity c = 0.01, no vorticity confinement.
+    * Walls: liquid in the cup is kept half a spacing inside the open cavity; the wall's missing
+      density is added analytically (tabulated virtual-lattice half space, nearest wall only), so
+      the settled free surface sits at volume / cross-section (within ~4 %).
+    * Spill: a particle above the rim and outside the rim radius (or more than one rim radius
+      above the rim) is flagged spilled for good; spilled particles collide with the outside of
+      the cup, the floor plane and obstacle boxes (``set_obstacles``), with friction 0.5, and are
+      frozen after ``rest_substeps`` = 30 substeps below ``rest_speed`` = 0.03 m/s.
+    * Substeps per ``step``: max(dt / ``max_substep_dt`` (1/300 s), wall travel / (spacing/2),
+      liquid CFL max|v| dt / (spacing/2)), capped at ``max_substeps`` = 64.  The count is shared by
+      all envs (one batched kernel), so a fast env refines time stepping for all.
+    * ``cup_wrench()``: force (N) and torque (N m, about the cup body origin, world axes) that the
+      liquid exerts on the cup, averaged over the last step: minus the sum over in-cup particles
+      of m * (position correction away from the free prediction) / dt_substep, i.e. the impulses of
+      the wall projections and wall density term (inter-particle corrections cancel pairwise).
+      A static cup gives -m g z.
+    * ``liquid_mass()`` = in-cup particles x particle mass; ``spilled_fraction()`` = spilled /
+      active; ``positions()`` is (num_envs, P, 3) with NaN in inactive slots; P is fixed at
+      construction from the largest env (``capacity_fill_height`` reserves more).
+    * ``state_dict()`` / ``load_state_dict()``: float32/bool/int32 arrays, exact restore.
+    * Taichi is initialised once per process (``device`` "cpu" -> ti.cpu, "cuda" -> ti.cuda);
+      a runtime already initialised on another arch raises ValueError.  CPU runs are
+      deterministic (serial counting sort); CUDA uses atomics and is not bit-reproducible.
+"""
+
+from .cavity import CupCavity
+from .pbf import PBFFluid
+from .pose import axis_angle_quat, quat_to_matrix, slerp
+
+__all__ = ["CupCavity", "PBFFluid", "axis_angle_quat", "quat_to_matrix", "slerp"]

@@ -1,0 +1,978 @@
+"""Batched Position Based Fluids (Macklin & Mueller 2013) inside moving cups, in Taichi.
+
+Design (why it looks like this):
+* All environments share one set of flat particle fields of size ``num_envs * P``; particle i
+  belongs to env ``i // P``.  The neighbour grid is one hashed uniform grid (cell = h) whose key
+  folds in the env index, so every env steps in the same few kernel launches.
+* One substep is one Taichi kernel with ~10 internal parallel loops (predict, grid counting sort,
+  neighbour list + lambda, then lambda/delta iterations, velocity update, XSPH).  Kernel launches
+  from Python cost 30-50 us on a small CPU, so fusing them is what makes small batches fast.
+* Simulation happens in the world frame.  The cup boundary is evaluated by transforming a particle
+  into the cup frame with the cup pose interpolated at the end of the substep, so no fictitious
+  forces are needed and a moving wall simply pushes particles (PBD style).
+* Liquid in the cup is constrained to the *cavity* (exact SDF of the revolved inner polyline, open
+  at the top).  Liquid that leaves the cavity volume above the rim is flagged spilled for good and
+  then collides with the *outside* of the cup (solid wall + base polygon), the floor plane and the
+  obstacle boxes.  Spilled particles that stay slow for a while are frozen and skipped.
+"""
+
+
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import taichi as ti
+from numpy.typing import ArrayLike, NDArray
+
+from ._sph import lattice_constants, wall_tables
+from ._ti import ensure_taichi
+from .cavity import CupCavity
+from .pose import as_pose_array, quat_to_matrix, slerp
+
+__all__ = ["PBFFluid"]
+
+GRAVITY = 9.81  # m/s^2, along -z of the world frame
+
+# Particle states (i32 field).
+INACTIVE, IN_CUP, SPILLED, FROZEN = 0, 1, 2, 3
+
+_U1 = 73856093
+_U2 = 19349663
+_U3 = 83492791
+_U4 = 2654435761 & 0x7FFFFFFF
+
+
+def _to_numpy(x: Any) -> NDArray[np.float64]:
+    """Accept numpy arrays, torch tensors (any device) or sequences."""
+    if hasattr(x, "detach") and hasattr(x, "cpu"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.float64)
+
+
+@ti.data_oriented
+class PBFFluid:
+    """Batched PBF liquid in one cup per environment.
+
+    Args:
+        cavity: a :class:`CupCavity`, or a list of ``num_envs`` cavities (one cup per env).
+        num_envs: number of independent environments.
+        fill_height: liquid height above the inner floor (m) used by :meth:`reset`.
+        particle_spacing: rest spacing s (m); particle mass = 1000 kg/m^3 * s^3.
+        device: "cpu" or "cuda".
+        cavity_offset: z of the inner floor in the cup body frame (m), float or (num_envs,).
+            The body-frame origin is the outer bottom, so this is also the base thickness
+            (when it is <= 0 the base is taken as ``wall_thickness`` thick).
+        solver_iterations: PBF Jacobi iterations per substep.
+        max_substep_dt: cap on the substep (s); keeps gravity compression per substep small.
+        smoothing_ratio: kernel radius h / s.
+        xsph_viscosity: XSPH coefficient c (dimensionless, weights normalised to sum ~1).
+        relaxation: constraint-force-mixing epsilon as a fraction of the rest-lattice
+            sum |grad C|^2 (scale free, so the same value works at any spacing).
+        scorr_k, scorr_dq, scorr_n: tensile-instability term of Macklin & Mueller, scaled by the
+            rest-lattice lambda scale (see module docs); dq is a fraction of h.
+        capacity_fill_height: fill height used to size the per-env particle capacity P
+            (defaults to ``fill_height``); reset() with a higher fill needs this.
+        max_substeps: upper bound on substeps per :meth:`step`.
+        rest_speed, rest_substeps: spilled particles slower than ``rest_speed`` (m/s) for
+            ``rest_substeps`` consecutive substeps are frozen.
+        max_boxes: capacity of obstacle boxes per env.
+    """
+
+    def __init__(
+        self,
+        cavity: CupCavity | Sequence[CupCavity],
+        num_envs: int = 1,
+        fill_height: float = 0.06,
+        particle_spacing: float = 0.005,
+        device: str = "cpu",
+        cavity_offset: float | ArrayLike = 0.0,
+        *,
+        solver_iterations: int = 3,
+        max_substep_dt: float = 1.0 / 300.0,
+        smoothing_ratio: float = 2.0,
+        xsph_viscosity: float = 0.01,
+        relaxation: float = 0.05,
+        scorr_k: float = 0.1,
+        scorr_dq: float = 0.2,
+        scorr_n: int = 4,
+        capacity_fill_height: float | None = None,
+        max_substeps: int = 64,
+        rest_speed: float = 0.03,
+        rest_substeps: int = 30,
+        max_boxes: int = 8,
+    ) -> None:
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        E = int(num_envs)
+        if isinstance(cavity, CupCavity):
+            cavities = [cavity] * E
+        else:
+            cavities = list(cavity)
+            if len(cavities) != E or not all(isinstance(c, CupCavity) for c in cavities):
+                raise ValueError(
+                    "cavity must be a CupCavity or a list of num_envs CupCavity objects "
+                    f"(num_envs={E}, got {len(cavities)} items)"
+                )
+        s = float(particle_spacing)
+        if not math.isfinite(s) or s <= 0:
+            raise ValueError(f"particle_spacing must be finite and > 0 (m), got {s}")
+        for k, c in enumerate(cavities):
+            if c.min_radius / s < 3.0:
+                raise ValueError(
+                    f"particle_spacing={s} m is too coarse for cavity {k} (min radius "
+                    f"{c.min_radius} m): need at least 3 particles across the radius, i.e. "
+                    f"spacing <= {c.min_radius / 3.0:.4g} m"
+                )
+        if solver_iterations < 1 or max_substeps < 1 or max_substep_dt <= 0:
+            raise ValueError("solver_iterations, max_substeps must be >= 1; max_substep_dt > 0")
+        if smoothing_ratio < 1.2 or smoothing_ratio > 3.0:
+            raise ValueError("smoothing_ratio must be in [1.2, 3.0]")
+        self.arch = ensure_taichi(device)
+        self.device = device
+        self.num_envs = E
+        self.cavities = cavities
+        self.spacing = s
+        self.h = smoothing_ratio * s
+        self.iters = int(solver_iterations)
+        self.max_substep_dt = float(max_substep_dt)
+        self.max_substeps = int(max_substeps)
+        self.fill_height = self._per_env(fill_height, E, "fill_height")
+        self._check_fill(self.fill_height, range(E))
+        cap_fill = self.fill_height if capacity_fill_height is None else self._per_env(
+            capacity_fill_height, E, "capacity_fill_height")
+        self._check_fill(cap_fill, range(E))
+        self.cavity_offset = self._per_env(cavity_offset, E, "cavity_offset")
+        self.base_thickness = np.where(
+            self.cavity_offset > 0, self.cavity_offset,
+            np.array([c.wall_thickness for c in cavities]))
+        self.rest_density = 1000.0  # kg/m^3 (water)
+        self.particle_mass = self.rest_density * s**3
+        self.P = max(len(c.lattice_fill(f, s)) for c, f in zip(cavities, cap_fill))
+        self.N = E * self.P
+        # Reach of the cup geometry from the body origin: bounds wall speed from rotation.
+        self._reach = np.array([
+            math.hypot(c.max_radius + c.wall_thickness, abs(off) + c.rim_height)
+            for c, off in zip(cavities, self.cavity_offset)
+        ])
+
+        # ------------------------------------------------------------ constants
+        h = self.h
+        s0, g0 = lattice_constants(s, h)
+        self._s0, self._g0 = s0, g0
+        self.c_poly6 = 315.0 / (64.0 * math.pi * h**9) / s0  # normalised W~ = W / S0
+        self.c_spiky = 45.0 / (math.pi * h**6) / s0
+        self.eps = relaxation * g0
+        # s_corr = -k * (W(r)/W(dq))^n / G0: 1/G0 is the |lambda| that a unit density error
+        # produces in the rest lattice, so k is a fraction of that (scale-free).  In raw SI
+        # units Macklin's k=0.1 would be ~1e-6 of lambda at h = 1e-2 m (no effect) or, in the
+        # rho0 form, scale with h^-6 (explodes); normalising removes the guesswork.
+        self.scorr_coef = -scorr_k / g0
+        self.w_dq = self.c_poly6 * (h * h - (scorr_dq * h) ** 2) ** 3
+        self.scorr_n = int(scorr_n)
+        self.xsph = float(xsph_viscosity)
+        self.margin = 0.5 * s  # particle centres keep half a spacing from every surface
+        self.max_dp = 0.5 * s  # per-iteration correction cap (robustness under hard shakes)
+        self.friction = 0.5  # tangential displacement kept on floor/box/outer-wall contact
+        self.rest_speed = float(rest_speed)
+        self.max_speed = 10.0  # m/s, far above robot-induced liquid speeds
+        self.rest_substeps = int(rest_substeps)
+        self.n_table = 64
+        psi_w, psi_g = wall_tables(s, h, s0, self.n_table)
+        self.max_nb = 64
+        self.cell_size = 0.5 * self.h
+        self.row_w = 16  # x cells per hash row (power of two)
+        self.table_size = 1 << max(12, int(math.ceil(math.log2(max(8 * self.N, 2)))))
+        self.max_boxes = int(max_boxes)
+        self.is_cpu = self.arch == ti.cpu
+
+        # ------------------------------------------------------------ geometry per env
+        nvin = max(len(c.inner_polyline()) for c in cavities)
+        nsol = max(len(c.solid_polyline(1.0)) for c in cavities)
+        vin = np.zeros((E, nvin, 2), np.float32)
+        sol = np.zeros((E, nsol, 2), np.float32)
+        nv_in = np.zeros(E, np.int32)
+        nv_sol = np.zeros(E, np.int32)
+        for e, c in enumerate(cavities):
+            a = c.inner_polyline()
+            b = c.solid_polyline(float(self.base_thickness[e]))
+            vin[e, : len(a)] = a
+            sol[e, : len(b)] = b
+            nv_in[e], nv_sol[e] = len(a), len(b)
+
+        # ------------------------------------------------------------ fields
+        N, T, S = self.N, self.table_size, self.max_substeps
+        vec3 = ti.types.vector(3, ti.f32)
+        self.pos = ti.Vector.field(3, ti.f32, N)
+        self.vel = ti.Vector.field(3, ti.f32, N)
+        self.vtmp = ti.Vector.field(3, ti.f32, N)
+        self.pp0 = ti.Vector.field(3, ti.f32, N)  # predicted position before any projection
+        self.pA = ti.Vector.field(3, ti.f32, N)
+        self.pB = ti.Vector.field(3, ti.f32, N)
+        self.bufs = [self.pA, self.pB]
+        self.lam = ti.field(ti.f32, N)
+        self.bd = ti.field(ti.f32, N)  # distance to the cavity wall (large if none)
+        self.bn = ti.Vector.field(3, ti.f32, N)  # inward cavity normal (world)
+        self.state = ti.field(ti.i32, N)
+        self.rest = ti.field(ti.i32, N)
+        self.key = ti.field(ti.i32, N)
+        self.cell = ti.Vector.field(3, ti.i32, N)
+        self.sorted = ti.field(ti.i32, N)
+        self.spos = ti.Vector.field(3, ti.f32, N)  # positions in sorted (cell) order
+        self.scell = ti.Vector.field(3, ti.i32, N)
+        self.nbc = ti.field(ti.i32, N)
+        self.nb = ti.field(ti.i32, (N, self.max_nb))
+        self.count = ti.field(ti.i32, T)
+        self.start = ti.field(ti.i32, T + 1)
+        self.cursor = ti.field(ti.i32, T)
+        self.block = 256
+        self.nblocks = (T + self.block - 1) // self.block
+        self.blocksum = ti.field(ti.i32, self.nblocks + 1)
+        self.imp = ti.Vector.field(3, ti.f32, N)  # impulse from the cup on each particle (N s)
+        self.timp = ti.Vector.field(3, ti.f32, N)  # angular impulse about the cup origin
+        self.poseR = ti.Matrix.field(3, 3, ti.f32, (S + 1, E))
+        self.poseO = ti.Vector.field(3, ti.f32, (S + 1, E))
+        self.offset = ti.field(ti.f32, E)
+        self.rimH = ti.field(ti.f32, E)
+        self.rimR = ti.field(ti.f32, E)
+        self.nvin = ti.field(ti.i32, E)
+        self.nvsol = ti.field(ti.i32, E)
+        self.vin = ti.Vector.field(2, ti.f32, (E, nvin))
+        self.vsol = ti.Vector.field(2, ti.f32, (E, nsol))
+        self.floor = ti.field(ti.f32, E)
+        self.nbox = ti.field(ti.i32, E)
+        self.box_c = ti.Vector.field(3, ti.f32, (E, self.max_boxes))
+        self.box_h = ti.Vector.field(3, ti.f32, (E, self.max_boxes))
+        self.psiW = ti.field(ti.f32, self.n_table + 1)
+        self.psiG = ti.field(ti.f32, self.n_table + 1)
+        self.out = ti.field(ti.f32, (E, 10))  # F(3), tau(3), vmax, n_in_cup, n_spilled, n_act
+        self._vec3 = vec3
+
+        self.offset.from_numpy(self.cavity_offset.astype(np.float32))
+        self.rimH.from_numpy(np.array([c.rim_height for c in cavities], np.float32))
+        self.rimR.from_numpy(np.array([c.rim_radius for c in cavities], np.float32))
+        self.nvin.from_numpy(nv_in)
+        self.nvsol.from_numpy(nv_sol)
+        self.vin.from_numpy(vin)
+        self.vsol.from_numpy(sol)
+        self.psiW.from_numpy(psi_w)
+        self.psiG.from_numpy(psi_g)
+        self.floor.from_numpy(np.full(E, -1e3, np.float32))  # no floor until set_obstacles
+        self.nbox.from_numpy(np.zeros(E, np.int32))
+
+        # ------------------------------------------------------------ host-side state
+        self._prev_pose: NDArray[np.float32] | None = None
+        self._vmax = 0.0
+        self._wrench = np.zeros((E, 6), np.float64)
+        self._counts = np.zeros((E, 3), np.int64)  # in-cup, spilled(+frozen), active
+        self.last_num_substeps = 0
+
+    # ================================================================== validation helpers
+    @staticmethod
+    def _per_env(value: float | ArrayLike, n: int, name: str) -> NDArray[np.float64]:
+        arr = _to_numpy(value)
+        if arr.ndim == 0:
+            arr = np.full(n, float(arr))
+        if arr.shape != (n,):
+            raise ValueError(f"{name} must be a float or an array of shape ({n},), got "
+                             f"{arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must be finite")
+        return arr.astype(np.float64)
+
+    def _check_fill(self, fill: NDArray[np.float64], envs: Any) -> None:
+        for k, e in enumerate(envs):
+            c = self.cavities[e]
+            f = float(fill[k])
+            if f <= 0.0 or f > c.rim_height - 0.5 * self.spacing:
+                raise ValueError(
+                    f"fill_height={f} m is invalid for env {e}: must be in (0, "
+                    f"{c.rim_height - 0.5 * self.spacing:.4g}] m (rim height {c.rim_height} m "
+                    "minus half a particle spacing)"
+                )
+
+    def _poses(self, cup_poses: Any, n: int) -> NDArray[np.float64]:
+        return as_pose_array(_to_numpy(cup_poses), n)
+
+    # ================================================================== Taichi helpers
+    @ti.func
+    def row_base(self, cy: ti.i32, cz: ti.i32, e: ti.i32) -> ti.i32:
+        u = (ti.cast(cy, ti.u32) * ti.u32(_U2)) ^ (ti.cast(cz, ti.u32) * ti.u32(_U3)) ^ (
+            ti.cast(e, ti.u32) * ti.u32(_U4))
+        return ti.cast((u * ti.u32(self.row_w)) & ti.u32(self.table_size - 1), ti.i32)
+
+    @ti.func
+    def hash_key(self, c: ti.template(), e: ti.i32) -> ti.i32:
+        # Row-contiguous spatial hash: the (y, z, env) row picks a block of row_w slots and x
+        # indexes inside it, so neighbouring x cells are neighbouring keys.
+        return self.row_base(c[1], c[2], e) + (c[0] & (self.row_w - 1))
+
+    @ti.func
+    def w_poly(self, r2: ti.f32) -> ti.f32:
+        x = self.h * self.h - r2
+        return self.c_poly6 * x * x * x
+
+    @ti.func
+    def grad_spiky(self, d: ti.template(), r: ti.f32):
+        x = self.h - r
+        return -self.c_spiky * x * x / r * d
+
+    @ti.func
+    def table(self, f: ti.template(), d: ti.f32) -> ti.f32:
+        u = ti.min(ti.max(d / self.h, 0.0), 1.0) * self.n_table
+        k = ti.min(ti.cast(ti.floor(u), ti.i32), self.n_table - 1)
+        a = u - k
+        return f[k] * (1.0 - a) + f[k + 1] * a
+
+    @ti.func
+    def to_local(self, p, e: ti.i32, s: ti.i32):
+        q = self.poseR[s, e].transpose() @ (p - self.poseO[s, e])
+        q[2] -= self.offset[e]
+        return q
+
+    @ti.func
+    def from_local(self, q, e: ti.i32, s: ti.i32):
+        ql = q
+        ql[2] += self.offset[e]
+        return self.poseR[s, e] @ ql + self.poseO[s, e]
+
+    @ti.func
+    def radial(self, q):
+        r = ti.sqrt(q[0] * q[0] + q[1] * q[1])
+        er = ti.Vector([1.0, 0.0])
+        if r > 1e-9:
+            er = ti.Vector([q[0] / r, q[1] / r])
+        return r, er
+
+    @ti.func
+    def project_cavity(self, p, e: ti.i32, s: ti.i32):
+        """Keep an in-cup particle >= margin inside the open cavity.
+
+        Returns (new world position, distance to the cavity wall, inward world normal)."""
+        q = self.to_local(p, e, s)
+        r, er = self.radial(q)
+        z = q[2]
+        qq = ti.Vector([r, z])
+        best = 1e30
+        cbest = ti.Vector([0.0, 0.0])
+        nseg = ti.Vector([0.0, 1.0])
+        rf = self.rimR[e]
+        nv = self.nvin[e]
+        for k in range(nv - 1):
+            a = self.vin[e, k]
+            b = self.vin[e, k + 1]
+            ab = b - a
+            t = ti.min(ti.max((qq - a).dot(ab) / ab.dot(ab), 0.0), 1.0)
+            c = a + t * ab
+            d2 = (qq - c).dot(qq - c)
+            if d2 < best:
+                best = d2
+                cbest = c
+                nseg = ti.Vector([-ab[1], ab[0]]).normalized()
+            if k >= 1 and a[1] <= z and z <= b[1]:
+                rf = a[0] + (z - a[1]) / (b[1] - a[1]) * ab[0]
+        if z < self.vin[e, 1][1]:
+            rf = self.vin[e, 1][0]
+        dist = ti.sqrt(best)
+        inside = z >= 0.0 and r <= rf
+        n_in = nseg
+        if dist > 1e-7:
+            n_in = (qq - cbest) / dist
+            if not inside:
+                n_in = -n_in
+        d_signed = dist if inside else -dist
+        pn = p
+        # Above the rim and outside its radius (or far above it) the particle is leaving the
+        # cup: leave it free, it is flagged spilled at the end of the substep.  Pulling it back
+        # to the lip would be a large, non-physical jump (and a velocity spike).
+        leaving = z > self.rimH[e] and (r > self.rimR[e] or z > self.rimH[e] + self.rimR[e])
+        if d_signed < self.margin and not leaving:
+            qn = qq + (self.margin - d_signed) * n_in
+            ql = ti.Vector([qn[0] * er[0], qn[0] * er[1], qn[1]])
+            pn = self.from_local(ql, e, s)
+            d_signed = self.margin
+        nw = self.poseR[s, e] @ ti.Vector([n_in[0] * er[0], n_in[0] * er[1], n_in[1]])
+        return pn, d_signed, nw
+
+    @ti.func
+    def project_outside(self, p, x_prev, e: ti.i32, s: ti.i32):
+        """Spilled particle: push out of the cup solid, floor plane and obstacle boxes."""
+        q = self.to_local(p, e, s)
+        r, er = self.radial(q)
+        qq = ti.Vector([r, q[2]])
+        best = 1e30
+        cbest = ti.Vector([0.0, 0.0])
+        nseg = ti.Vector([0.0, 1.0])
+        crossings = 0
+        nv = self.nvsol[e]
+        for k in range(nv - 1):
+            a = self.vsol[e, k]
+            b = self.vsol[e, k + 1]
+            ab = b - a
+            t = ti.min(ti.max((qq - a).dot(ab) / ab.dot(ab), 0.0), 1.0)
+            c = a + t * ab
+            d2 = (qq - c).dot(qq - c)
+            if d2 < best:
+                best = d2
+                cbest = c
+                nseg = ti.Vector([-ab[1], ab[0]]).normalized()
+            if (a[1] > qq[1]) != (b[1] > qq[1]):
+                rc = a[0] + (qq[1] - a[1]) * ab[0] / ab[1]
+                if qq[0] < rc:
+                    crossings += 1
+        pn = p
+        dist = ti.sqrt(best)
+        inside = (crossings % 2) == 1
+        d_signed = -dist if inside else dist
+        if d_signed < self.margin:
+            n_out = nseg
+            if dist > 1e-7:
+                n_out = (qq - cbest) / dist
+                if inside:
+                    n_out = -n_out
+            qn = qq + (self.margin - d_signed) * n_out
+            ql = ti.Vector([qn[0] * er[0], qn[0] * er[1], qn[1]])
+            pn = self.from_local(ql, e, s)
+        # floor plane
+        fz = self.floor[e] + self.margin
+        if pn[2] < fz:
+            pn[2] = fz
+            pn[0] = x_prev[0] + (pn[0] - x_prev[0]) * (1.0 - self.friction)
+            pn[1] = x_prev[1] + (pn[1] - x_prev[1]) * (1.0 - self.friction)
+        for b in range(self.nbox[e]):
+            loc = pn - self.box_c[e, b]
+            hb = self.box_h[e, b] + self.margin
+            if ti.abs(loc[0]) < hb[0] and ti.abs(loc[1]) < hb[1] and ti.abs(loc[2]) < hb[2]:
+                pen = hb - ti.abs(loc)
+                ax = 0
+                if pen[1] < pen[ax]:
+                    ax = 1
+                if pen[2] < pen[ax]:
+                    ax = 2
+                sgn = 1.0 if loc[ax] >= 0.0 else -1.0
+                loc[ax] = sgn * hb[ax]
+                pn = self.box_c[e, b] + loc
+                for a2 in ti.static(range(3)):
+                    if a2 != ax:
+                        pn[a2] = x_prev[a2] + (pn[a2] - x_prev[a2]) * (1.0 - self.friction)
+        return pn
+
+    @ti.func
+    def project(self, p, x_prev, st: ti.i32, e: ti.i32, s: ti.i32):
+        pn = p
+        d = 1e3
+        nw = ti.Vector([0.0, 0.0, 1.0])
+        if st == IN_CUP:
+            pn, d, nw = self.project_cavity(p, e, s)
+        else:
+            pn = self.project_outside(p, x_prev, e, s)
+        return pn, d, nw
+
+    # ================================================================== substep kernel
+    @ti.kernel
+    def _substep(self, s: ti.i32, dt: ti.f32):
+        P = ti.static(self.P)
+        inv_c = 1.0 / self.cell_size
+        # ---- 1. predict + project + cell key
+        for i in range(self.N):
+            st = self.state[i]
+            e = i // P
+            self.key[i] = -1
+            if st != INACTIVE:
+                p = self.pos[i]
+                if st != FROZEN:
+                    v = self.vel[i]
+                    v[2] -= GRAVITY * dt
+                    p = self.pos[i] + dt * v
+                    self.pp0[i] = p
+                    p, d, nw = self.project(p, self.pos[i], st, e, s + 1)
+                    self.bd[i] = d
+                    self.bn[i] = nw
+                self.pA[i] = p
+                c = ti.cast(ti.floor(p * inv_c), ti.i32)
+                self.cell[i] = c
+                self.key[i] = self.hash_key(c, e)
+        # ---- 2. counting sort into hashed cells
+        if ti.static(self.is_cpu):
+            # Serial on CPU: cheap at these sizes and makes neighbour order (so every float sum)
+            # deterministic run to run.
+            ti.loop_config(serialize=True)
+            for _ in range(1):
+                for i in range(self.N):
+                    k = self.key[i]
+                    if k >= 0:
+                        self.count[k] += 1
+                acc = 0
+                for c in range(self.table_size):
+                    self.start[c] = acc
+                    self.cursor[c] = acc
+                    acc += self.count[c]
+                    self.count[c] = 0
+                self.start[self.table_size] = acc
+                for i in range(self.N):
+                    k = self.key[i]
+                    if k >= 0:
+                        c = self.cursor[k]
+                        self.sorted[c] = i
+                        self.spos[c] = self.pA[i]
+                        self.scell[c] = self.cell[i]
+                        self.cursor[k] += 1
+        else:
+            for i in range(self.N):
+                k = self.key[i]
+                if k >= 0:
+                    ti.atomic_add(self.count[k], 1)
+            for b in range(self.nblocks):
+                acc = 0
+                for c in range(b * self.block, ti.min((b + 1) * self.block, self.table_size)):
+                    self.start[c] = acc
+                    acc += self.count[c]
+                self.blocksum[b] = acc
+            ti.loop_config(serialize=True)
+            for _ in range(1):
+                acc = 0
+                for b in range(self.nblocks):
+                    t = self.blocksum[b]
+                    self.blocksum[b] = acc
+                    acc += t
+                self.start[self.table_size] = acc
+            for c in range(self.table_size):
+                self.start[c] += self.blocksum[c // self.block]
+                self.cursor[c] = self.start[c]
+                self.count[c] = 0
+            for i in range(self.N):
+                k = self.key[i]
+                if k >= 0:
+                    idx = ti.atomic_add(self.cursor[k], 1)
+                    self.sorted[idx] = i
+                    self.spos[idx] = self.pA[i]
+                    self.scell[idx] = self.cell[i]
+        # ---- 3. neighbour lists + first lambda
+        for i in range(self.N):
+            st = self.state[i]
+            self.nbc[i] = 0
+            self.lam[i] = 0.0
+            if st == IN_CUP or st == SPILLED:
+                e = i // P
+                pi = self.pA[i]
+                cnt = 0
+                # Cells are h/2 wide and keys are row-contiguous in x (see hash_key), so each
+                # (y, z) row of <= 5 cells is one or two contiguous ranges of the sorted array;
+                # rows farther than h from the particle are skipped.  Candidate volume is ~half
+                # that of the classic 27 cells of size h.
+                lo = ti.cast(ti.floor((pi - self.h) * inv_c), ti.i32)
+                hi = ti.cast(ti.floor((pi + self.h) * inv_c), ti.i32)
+                for cy in range(lo[1], hi[1] + 1):
+                    gy = ti.max(0.0, ti.max(cy * self.cell_size - pi[1],
+                                            pi[1] - (cy + 1) * self.cell_size))
+                    for cz in range(lo[2], hi[2] + 1):
+                        gz = ti.max(0.0, ti.max(cz * self.cell_size - pi[2],
+                                                pi[2] - (cz + 1) * self.cell_size))
+                        if gy * gy + gz * gz < self.h * self.h:
+                            base = self.row_base(cy, cz, e)
+                            k0 = lo[0] & (self.row_w - 1)
+                            k1 = hi[0] & (self.row_w - 1)
+                            b0 = base + self.row_w
+                            b1 = base
+                            if k0 <= k1:
+                                b0 = base + k1 + 1
+                            else:
+                                b1 = base + k1 + 1
+                            cnt = self.scan_range(i, e, pi, cy, cz, lo[0], hi[0],
+                                                  self.start[base + k0], self.start[b0], cnt)
+                            cnt = self.scan_range(i, e, pi, cy, cz, lo[0], hi[0],
+                                                  self.start[base], self.start[b1], cnt)
+                self.nbc[i] = cnt
+        for i in range(self.N):
+            st = self.state[i]
+            if st == IN_CUP or st == SPILLED:
+                self.lam[i] = self.compute_lambda(i, self.pA)
+        # ---- 4. Jacobi iterations
+        for it in ti.static(range(self.iters)):
+            src = ti.static(self.bufs[it % 2])
+            dst = ti.static(self.bufs[(it + 1) % 2])
+            if ti.static(it > 0):
+                for i in range(self.N):
+                    st = self.state[i]
+                    if st == IN_CUP or st == SPILLED:
+                        self.lam[i] = self.compute_lambda(i, src)
+            for i in range(self.N):
+                st = self.state[i]
+                if st == IN_CUP or st == SPILLED:
+                    e = i // P
+                    pi = src[i]
+                    li = self.lam[i]
+                    dp = ti.Vector([0.0, 0.0, 0.0])
+                    for n in range(self.nbc[i]):
+                        j = self.nb[i, n]
+                        dv = pi - src[j]
+                        r2 = dv.dot(dv)
+                        if r2 < self.h * self.h and r2 > 1e-14:
+                            r = ti.sqrt(r2)
+                            sc = self.w_poly(r2) / self.w_dq
+                            sc2 = sc * sc
+                            scorr = self.scorr_coef * sc2 * sc2
+                            dp += (li + self.lam[j] + scorr) * self.grad_spiky(dv, r)
+                    if st == IN_CUP and self.bd[i] < self.h:
+                        dp += li * self.table(self.psiG, self.bd[i]) * self.bn[i]
+                    dl = dp.norm()
+                    if dl > self.max_dp:
+                        dp *= self.max_dp / dl
+                    pn, d, nw = self.project(pi + dp, self.pos[i], st, e, s + 1)
+                    dst[i] = pn
+                    self.bd[i] = d
+                    self.bn[i] = nw
+                elif st == FROZEN:
+                    dst[i] = src[i]
+        pf = ti.static(self.bufs[self.iters % 2])
+        # ---- 5. velocity, impulses on the cup, spill + freeze bookkeeping
+        for i in range(self.N):
+            st = self.state[i]
+            if st == IN_CUP or st == SPILLED:
+                e = i // P
+                p = pf[i]
+                v = (p - self.pos[i]) / dt
+                vn = v.norm()
+                if vn > self.max_speed:  # safety net against rare projection spikes
+                    v *= self.max_speed / vn
+                if st == IN_CUP:
+                    # Everything that moved p away from the free prediction is the cup acting
+                    # on the liquid (inter-particle corrections are pairwise antisymmetric and
+                    # central, so they cancel in the sums of force and torque).
+                    j_imp = self.particle_mass * (p - self.pp0[i]) / dt
+                    self.imp[i] += j_imp
+                    self.timp[i] += (p - self.poseO[s + 1, e]).cross(j_imp)
+                    q = self.to_local(p, e, s + 1)
+                    r = ti.sqrt(q[0] * q[0] + q[1] * q[1])
+                    hr = self.rimH[e]
+                    rr = self.rimR[e]
+                    if (q[2] > hr and r > rr) or q[2] > hr + rr or q[2] < -self.h:
+                        self.state[i] = SPILLED
+                        self.rest[i] = 0
+                else:
+                    if v.norm() < self.rest_speed:
+                        self.rest[i] += 1
+                        if self.rest[i] >= self.rest_substeps:
+                            self.state[i] = FROZEN
+                            v = ti.Vector([0.0, 0.0, 0.0])
+                    else:
+                        self.rest[i] = 0
+                self.vtmp[i] = v
+            elif st == FROZEN:
+                self.vtmp[i] = ti.Vector([0.0, 0.0, 0.0])
+        # ---- 6. XSPH viscosity and commit
+        for i in range(self.N):
+            st = self.state[i]
+            if st != INACTIVE:
+                vi = self.vtmp[i]
+                if st == IN_CUP or st == SPILLED:
+                    pi = pf[i]
+                    acc = ti.Vector([0.0, 0.0, 0.0])
+                    for n in range(self.nbc[i]):
+                        j = self.nb[i, n]
+                        dv = pi - pf[j]
+                        r2 = dv.dot(dv)
+                        if r2 < self.h * self.h:
+                            acc += (self.vtmp[j] - vi) * self.w_poly(r2)
+                    vi += self.xsph * acc
+                self.vel[i] = vi
+                self.pos[i] = pf[i]
+
+    @ti.func
+    def scan_range(self, i: ti.i32, e: ti.i32, pi, cy: ti.i32, cz: ti.i32, xlo: ti.i32,
+                   xhi: ti.i32, a: ti.i32, b: ti.i32, cnt0: ti.i32) -> ti.i32:
+        """Append neighbours of particle i found in sorted slots [a, b) to its list."""
+        cnt = cnt0
+        for idx in range(a, b):
+            # Streaming reads of the sorted copies; the index is only fetched when accepted.
+            cj = self.scell[idx]
+            if cj[1] == cy and cj[2] == cz and cj[0] >= xlo and cj[0] <= xhi:
+                dv = pi - self.spos[idx]
+                if dv.dot(dv) < self.h * self.h:
+                    j = self.sorted[idx]
+                    if j != i and j // self.P == e and cnt < self.max_nb:
+                        self.nb[i, cnt] = j
+                        cnt += 1
+        return cnt
+
+    @ti.func
+    def compute_lambda(self, i: ti.i32, buf: ti.template()) -> ti.f32:
+        pi = buf[i]
+        rho = self.w_poly(0.0)
+        gsum = ti.Vector([0.0, 0.0, 0.0])
+        g2 = 0.0
+        for n in range(self.nbc[i]):
+            j = self.nb[i, n]
+            dv = pi - buf[j]
+            r2 = dv.dot(dv)
+            if r2 < self.h * self.h:
+                rho += self.w_poly(r2)
+                if r2 > 1e-14:
+                    g = self.grad_spiky(dv, ti.sqrt(r2))
+                    gsum += g
+                    g2 += g.dot(g)
+        if self.state[i] == IN_CUP and self.bd[i] < self.h:
+            rho += self.table(self.psiW, self.bd[i])
+            gsum += self.table(self.psiG, self.bd[i]) * self.bn[i]
+        # Unilateral (compression-only) constraint: a free surface must not pull particles in.
+        c = ti.max(rho - 1.0, 0.0)
+        return -c / (gsum.dot(gsum) + g2 + self.eps)
+
+    # ================================================================== step-end reduction
+    @ti.kernel
+    def _reduce(self):
+        for e in range(self.num_envs):
+            f = ti.Vector([0.0, 0.0, 0.0])
+            tq = ti.Vector([0.0, 0.0, 0.0])
+            vmax = 0.0
+            n_in = 0
+            n_sp = 0
+            n_act = 0
+            for k in range(self.P):
+                i = e * self.P + k
+                st = self.state[i]
+                f += self.imp[i]
+                tq += self.timp[i]
+                self.imp[i] = ti.Vector([0.0, 0.0, 0.0])
+                self.timp[i] = ti.Vector([0.0, 0.0, 0.0])
+                if st != INACTIVE:
+                    n_act += 1
+                    if st == IN_CUP:
+                        n_in += 1
+                    else:
+                        n_sp += 1
+                    if st != FROZEN:
+                        vmax = ti.max(vmax, self.vel[i].norm())
+            for a in ti.static(range(3)):
+                self.out[e, a] = f[a]
+                self.out[e, 3 + a] = tq[a]
+            self.out[e, 6] = vmax
+            self.out[e, 7] = n_in
+            self.out[e, 8] = n_sp
+            self.out[e, 9] = n_act
+
+    def _collect(self, duration: float | None) -> None:
+        out = self.out.to_numpy().astype(np.float64)
+        if duration is not None and duration > 0:
+            # Force/torque ON THE CUP = minus the impulse the cup gave the liquid, per second.
+            self._wrench = -out[:, :6] / duration
+        else:
+            self._wrench = np.zeros((self.num_envs, 6))
+        self._vmax = float(out[:, 6].max()) if len(out) else 0.0
+        self._counts = out[:, 7:10].round().astype(np.int64)
+
+    # ================================================================== public API
+    def reset(
+        self,
+        cup_poses: Any,
+        env_idx: ArrayLike | None = None,
+        fill_height: float | ArrayLike | None = None,
+    ) -> None:
+        """Refill the selected envs to ``fill_height`` at rest in cups at ``cup_poses``."""
+        E, P = self.num_envs, self.P
+        if env_idx is None:
+            envs = np.arange(E)
+        else:
+            envs = _to_numpy(env_idx).astype(np.int64).reshape(-1)
+            if envs.size == 0 or envs.min() < 0 or envs.max() >= E or len(set(envs)) != len(
+                    envs):
+                raise ValueError(f"env_idx must hold distinct env indices in [0, {E}), got "
+                                 f"{envs.tolist()}")
+        poses = self._poses(cup_poses, len(envs))
+        if fill_height is None:
+            fills = self.fill_height[envs]
+        else:
+            fills = self._per_env(fill_height, len(envs), "fill_height")
+        self._check_fill(fills, envs)
+        if self._prev_pose is None:
+            if env_idx is not None and len(envs) != E:
+                raise ValueError("the first reset() must cover all envs (env_idx=None)")
+            self._prev_pose = np.zeros((E, 7), np.float32)
+            pos = np.zeros((self.N, 3), np.float32)
+            vel = np.zeros((self.N, 3), np.float32)
+            state = np.zeros(self.N, np.int32)
+            rest = np.zeros(self.N, np.int32)
+        else:
+            pos, vel = self.pos.to_numpy(), self.vel.to_numpy()
+            state, rest = self.state.to_numpy(), self.rest.to_numpy()
+        pose32 = poses.astype(np.float32)
+        for k, e in enumerate(envs):
+            c = self.cavities[e]
+            local = c.lattice_fill(float(fills[k]), self.spacing, seed=int(e))
+            if len(local) > P:
+                raise ValueError(
+                    f"fill_height={fills[k]} m needs {len(local)} particles in env {e} but the "
+                    f"capacity is {P}; pass capacity_fill_height to the constructor"
+                )
+            local = local.copy()
+            local[:, 2] += self.cavity_offset[e]
+            rot = quat_to_matrix(pose32[k, 3:].astype(np.float64))
+            world = local @ rot.T + pose32[k, :3].astype(np.float64)
+            sl = slice(e * P, (e + 1) * P)
+            pos[sl] = 0.0
+            vel[sl] = 0.0
+            state[sl] = INACTIVE
+            rest[sl] = 0
+            pos[e * P: e * P + len(local)] = world
+            state[e * P: e * P + len(local)] = IN_CUP
+            self._prev_pose[e] = pose32[k]
+        self.pos.from_numpy(pos)
+        self.vel.from_numpy(vel)
+        self.state.from_numpy(state)
+        self.rest.from_numpy(rest)
+        self._reduce()
+        wrench = self._wrench.copy()
+        self._collect(None)
+        wrench[envs] = 0.0
+        self._wrench = wrench
+
+    def _num_substeps(self, poses: NDArray[np.float64], dt: float) -> int:
+        prev = self._prev_pose.astype(np.float64)
+        dpos = np.linalg.norm(poses[:, :3] - prev[:, :3], axis=1)
+        dots = np.clip(np.abs(np.sum(poses[:, 3:] * prev[:, 3:], axis=1)), 0.0, 1.0)
+        angle = 2.0 * np.arccos(dots)
+        wall = float(np.max(dpos + angle * self._reach))
+        half = 0.5 * self.spacing
+        n = max(
+            math.ceil(dt / self.max_substep_dt - 1e-9),
+            math.ceil(wall / half),  # wall moves < s/2 per substep: no tunnelling
+            math.ceil(self._vmax * dt / half),  # CFL on the liquid itself
+            1,
+        )
+        return min(n, self.max_substeps)
+
+    def step(self, cup_poses: Any, dt: float) -> None:
+        """Advance ``dt`` seconds while the cup moves from the previous pose to ``cup_poses``."""
+        if self._prev_pose is None:
+            raise RuntimeError("PBFFluid.step() called before reset()")
+        dt = float(dt)
+        if not math.isfinite(dt) or dt <= 0:
+            raise ValueError(f"dt must be a finite positive number of seconds, got {dt}")
+        poses = self._poses(cup_poses, self.num_envs).astype(np.float32).astype(np.float64)
+        n = self._num_substeps(poses, dt)
+        self.last_num_substeps = n
+        prev = self._prev_pose.astype(np.float64)
+        alphas = np.arange(n + 1) / n
+        S, E = self.max_substeps, self.num_envs
+        rots = np.zeros((S + 1, E, 3, 3), np.float32)
+        orig = np.zeros((S + 1, E, 3), np.float32)
+        for k, a in enumerate(alphas):
+            q = slerp(prev[:, 3:], poses[:, 3:], a)
+            rots[k] = quat_to_matrix(q)
+            orig[k] = (1.0 - a) * prev[:, :3] + a * poses[:, :3]
+        rots[n + 1:] = rots[n]
+        orig[n + 1:] = orig[n]
+        self.poseR.from_numpy(rots)
+        self.poseO.from_numpy(orig)
+        h = dt / n
+        for k in range(n):
+            self._substep(k, h)
+        self._reduce()
+        self._collect(dt)
+        self._prev_pose = poses.astype(np.float32)
+
+    def positions(self) -> NDArray[np.float32]:
+        """(num_envs, P, 3) world positions (m); inactive slots are NaN."""
+        pos = self.pos.to_numpy().reshape(self.num_envs, self.P, 3)
+        st = self.state.to_numpy().reshape(self.num_envs, self.P)
+        pos[st == INACTIVE] = np.nan
+        return pos
+
+    def velocities(self) -> NDArray[np.float32]:
+        """(num_envs, P, 3) world velocities (m/s); inactive slots are NaN."""
+        vel = self.vel.to_numpy().reshape(self.num_envs, self.P, 3)
+        st = self.state.to_numpy().reshape(self.num_envs, self.P)
+        vel[st == INACTIVE] = np.nan
+        return vel
+
+    def particle_states(self) -> NDArray[np.int32]:
+        """(num_envs, P) ints: 0 inactive, 1 in cup, 2 spilled, 3 spilled and frozen."""
+        return self.state.to_numpy().reshape(self.num_envs, self.P)
+
+    def num_active(self) -> NDArray[np.int64]:
+        return self._counts[:, 2].copy()
+
+    def spilled_fraction(self) -> NDArray[np.float64]:
+        act = np.maximum(self._counts[:, 2], 1)
+        return self._counts[:, 1] / act
+
+    def cup_wrench(self) -> NDArray[np.float64]:
+        """(num_envs, 6) force (N) and torque (N m, about the cup body origin, world axes) that
+        the liquid exerted on the cup, averaged over the last step (includes the liquid weight)."""
+        return self._wrench.copy()
+
+    def liquid_mass(self) -> NDArray[np.float64]:
+        """(num_envs,) mass (kg) of the liquid still in the cup."""
+        return self._counts[:, 0] * self.particle_mass
+
+    def set_obstacles(self, boxes: Any, floor_height: float | ArrayLike = 0.0) -> None:
+        """World axis-aligned boxes (num_envs, K, 6): centre xyz + half extents xyz (m)."""
+        E = self.num_envs
+        b = _to_numpy(boxes)
+        if b.size == 0:
+            b = np.zeros((E, 0, 6))
+        if b.ndim != 3 or b.shape[0] != E or b.shape[2] != 6:
+            raise ValueError(f"boxes must have shape ({E}, K, 6), got {b.shape}")
+        if b.shape[1] > self.max_boxes:
+            raise ValueError(f"at most max_boxes={self.max_boxes} boxes per env, got "
+                             f"{b.shape[1]}")
+        if not np.all(np.isfinite(b)) or np.any(b[:, :, 3:] < 0):
+            raise ValueError("boxes must be finite with non-negative half extents")
+        floor = self._per_env(floor_height, E, "floor_height")
+        c = np.zeros((E, self.max_boxes, 3), np.float32)
+        hh = np.zeros((E, self.max_boxes, 3), np.float32)
+        c[:, : b.shape[1]] = b[:, :, :3]
+        hh[:, : b.shape[1]] = b[:, :, 3:]
+        self.box_c.from_numpy(c)
+        self.box_h.from_numpy(hh)
+        self.nbox.from_numpy(np.full(E, b.shape[1], np.int32))
+        self.floor.from_numpy(floor.astype(np.float32))
+
+    def state_dict(self) -> dict[str, NDArray]:
+        if self._prev_pose is None:
+            raise RuntimeError("state_dict() called before reset()")
+        st = self.state.to_numpy()
+        E, P = self.num_envs, self.P
+        return {
+            "positions": self.pos.to_numpy().reshape(E, P, 3),
+            "velocities": self.vel.to_numpy().reshape(E, P, 3),
+            "active": (st != INACTIVE).reshape(E, P),
+            "spilled": ((st == SPILLED) | (st == FROZEN)).reshape(E, P),
+            "frozen": (st == FROZEN).reshape(E, P),
+            "rest_steps": self.rest.to_numpy().astype(np.int32).reshape(E, P),
+            "prev_pose": self._prev_pose.copy(),
+            "max_speed": np.array([self._vmax], np.float32),
+            "wrench": self._wrench.astype(np.float32),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        E, P = self.num_envs, self.P
+        shapes = {"positions": (E, P, 3), "velocities": (E, P, 3), "active": (E, P),
+                  "spilled": (E, P), "frozen": (E, P), "rest_steps": (E, P),
+                  "prev_pose": (E, 7), "max_speed": (1,), "wrench": (E, 6)}
+        arrs: dict[str, NDArray] = {}
+        for k, shp in shapes.items():
+            if k not in state:
+                raise ValueError(f"state dict is missing {k!r}; expected keys {sorted(shapes)}")
+            raw = state[k]
+            if hasattr(raw, "detach"):
+                raw = raw.detach().cpu().numpy()
+            a = np.asarray(raw)
+            if k in ("active", "spilled", "frozen"):
+                a = a.astype(bool)
+            if a.shape != shp:
+                raise ValueError(f"state[{k!r}] must have shape {shp}, got {a.shape}")
+            arrs[k] = a
+        st = np.where(arrs["active"], IN_CUP, INACTIVE)
+        st = np.where(arrs["active"] & arrs["spilled"], SPILLED, st)
+        st = np.where(arrs["active"] & arrs["frozen"], FROZEN, st).astype(np.int32)
+        self.pos.from_numpy(arrs["positions"].astype(np.float32).reshape(-1, 3))
+        self.vel.from_numpy(arrs["velocities"].astype(np.float32).reshape(-1, 3))
+        self.state.from_numpy(st.reshape(-1))
+        self.rest.from_numpy(arrs["rest_steps"].astype(np.int32).reshape(-1))
+        self._prev_pose = arrs["prev_pose"].astype(np.float32)
+        self._reduce()
+        self._collect(None)
+        self._vmax = float(np.float32(arrs["max_speed"][0]))
+        self._wrench = arrs["wrench"].astype(np.float64)

@@ -1,0 +1,151 @@
+"""API behaviour: validation, state round trip, batching independence, SDF, spill detection."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import fluid
+
+RADIUS, SPACING, DT = 0.035, 0.005, 0.01
+
+
+def pose(x: float = 0.0, n: int = 1) -> np.ndarray:
+    return np.repeat(np.array([[x, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]), n, axis=0)
+
+
+def test_invalid_arguments(cup_sim: fluid.PBFFluid) -> None:
+    cav = fluid.CupCavity.cylinder(RADIUS, 0.10)
+    with pytest.raises(ValueError, match="fill_height"):
+        fluid.PBFFluid(cav, fill_height=0.2, particle_spacing=SPACING)
+    with pytest.raises(ValueError, match="too coarse"):
+        fluid.PBFFluid(cav, fill_height=0.05, particle_spacing=0.02)
+    with pytest.raises(ValueError, match="device"):
+        fluid.PBFFluid(cav, fill_height=0.05, particle_spacing=SPACING, device="tpu")
+    with pytest.raises(ValueError, match="strictly increasing"):
+        fluid.CupCavity.from_profile([0.03, 0.03], [0.0, 0.0])
+    with pytest.raises(ValueError):
+        fluid.CupCavity.cylinder(-1.0, 0.1)
+    cup_sim.reset(pose())
+    bad = pose()
+    bad[0, 2] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        cup_sim.step(bad, DT)
+    with pytest.raises(ValueError, match="NaN"):
+        cup_sim.reset(bad)
+    with pytest.raises(ValueError, match="shape"):
+        cup_sim.step(np.zeros((2, 7)), DT)
+    with pytest.raises(ValueError, match="shape"):
+        cup_sim.step(np.zeros((1, 6)), DT)
+    with pytest.raises(ValueError, match="fill_height"):
+        cup_sim.reset(pose(), fill_height=0.2)
+    with pytest.raises(ValueError, match="boxes"):
+        cup_sim.set_obstacles(np.zeros((1, 2, 5)))
+    with pytest.raises(ValueError, match="dt"):
+        cup_sim.step(pose(), -0.01)
+
+
+def test_torch_poses_accepted(cup_sim: fluid.PBFFluid) -> None:
+    torch = pytest.importorskip("torch")
+    cup_sim.reset(torch.tensor(pose(), dtype=torch.float32))
+    cup_sim.step(torch.tensor(pose(0.001)), DT)
+    assert np.isfinite(cup_sim.positions()[0][: cup_sim.num_active()[0]]).all()
+
+
+def test_state_dict_round_trip(cup_sim: fluid.PBFFluid, settled_state) -> None:
+    cup_sim.load_state_dict(settled_state)
+    for k in range(5):
+        cup_sim.step(pose(0.003 * (k + 1)), DT)
+    sd = cup_sim.state_dict()
+    assert all(v.dtype in (np.float32, np.bool_, np.int32) for v in sd.values())
+    for k in range(3):
+        cup_sim.step(pose(0.015 + 0.004 * k), DT)
+    ref_pos, ref_w = cup_sim.positions(), cup_sim.cup_wrench()
+    cup_sim.load_state_dict(sd)
+    for k in range(3):
+        cup_sim.step(pose(0.015 + 0.004 * k), DT)
+    # Exact: same inputs, same state, deterministic CPU kernels.
+    np.testing.assert_array_equal(cup_sim.positions(), ref_pos)
+    np.testing.assert_array_equal(cup_sim.cup_wrench(), ref_w)
+
+
+def test_batched_envs_independent(two_cup_sim: fluid.PBFFluid) -> None:
+    sim = two_cup_sim
+
+    def run(shake_env1: bool) -> np.ndarray:
+        sim.reset(pose(n=2))
+        for k in range(20):
+            p = pose(n=2)
+            if shake_env1:
+                p[1, 0] = 0.01 * np.sin(2 * np.pi * 2 * (k + 1) * DT)
+            sim.step(p, DT)
+            substeps.append(sim.last_num_substeps)
+        return sim.positions()
+
+    substeps: list[int] = []
+
+    a = run(False)
+    b = run(True)
+    assert sim.num_active()[0] != sim.num_active()[1]  # different cavities, different counts
+    assert len(set(substeps)) == 1  # same substep schedule in both runs (see comment below)
+    # Env 0 is bit-identical.  (The substep count is shared by all envs; here the dt cap sets
+    # it in both runs.  A fast env raises the count for all envs, which changes the others'
+    # results only by time discretisation.)
+    np.testing.assert_array_equal(a[0], b[0])
+    assert not np.allclose(np.nan_to_num(a[1]), np.nan_to_num(b[1]))
+    # The tapered cup's liquid stays inside its exact (numpy) SDF.
+    n1 = sim.num_active()[1]
+    local = b[1][:n1] - np.array([0.02 * np.sin(2 * np.pi * 2 * 20 * DT) * 0.5, 0.0, 0.0])
+    assert sim.cavities[1].sdf(local, open_top=True).max() < 1e-4
+
+
+def test_profile_sdf_hand_computed() -> None:
+    cav = fluid.CupCavity.from_profile([0.03, 0.04], [0.0, 0.08], wall_thickness=0.003)
+    wall_len = np.hypot(0.01, 0.08)
+    pts = np.array([
+        [0.0, 0.0, 0.04],   # on axis: nearest is the sloped wall
+        [0.05, 0.0, 0.04],  # outside radially (projection lands inside the wall segment)
+        [0.01, 0.0, -0.02],  # below the floor
+        [0.0, 0.0, 0.10],   # above the rim on the axis
+    ])
+    expected = np.array([
+        -(0.01 * 0.04 + 0.08 * 0.03) / wall_len,  # |cross(b - a, q - a)| / |b - a|
+        abs(0.01 * 0.04 - 0.08 * 0.02) / wall_len,
+        0.02,
+        0.02,  # closed top: distance to the rim disk
+    ])
+    np.testing.assert_allclose(cav.sdf(pts), expected, atol=1e-12)
+    # Open top: above the rim inside the rim radius counts as inside; nearest is the lip.
+    np.testing.assert_allclose(cav.sdf(pts[3:], open_top=True), [-np.hypot(0.04, 0.02)],
+                               atol=1e-12)
+    # Inside the 3 mm wall at mid height: negative, ~ the horizontal 1.5 mm times cos(slope).
+    d = cav.solid_sdf(np.array([[0.0365, 0.0, 0.04]]), base_thickness=0.003)
+    np.testing.assert_allclose(d, [-0.0015 * 0.08 / wall_len], atol=1e-9)
+    assert cav.solid_sdf(np.array([[0.01, 0.0, -0.0015]]), 0.003)[0] < 0  # inside the base
+    assert cav.solid_sdf(np.array([[0.01, 0.0, 0.01]]), 0.003)[0] > 0  # in the cavity
+    np.testing.assert_allclose(cav.volume_below(0.08),
+                               np.pi * 0.08 * (0.03**2 + 0.03 * 0.04 + 0.04**2) / 3)
+
+
+def test_spill_when_tipped_and_not_when_gentle(cup_sim: fluid.PBFFluid, settled_state) -> None:
+    cup_sim.load_state_dict(settled_state)
+    cup_sim.set_obstacles(np.zeros((1, 0, 6)), floor_height=-0.2)
+    # Gentle: 10 cm in 1 s with a smooth (cosine) velocity profile.
+    for k in range(100):
+        t = (k + 1) * DT
+        cup_sim.step(pose(0.05 * (1 - np.cos(np.pi * t))), DT)
+    assert cup_sim.spilled_fraction()[0] == 0.0
+    m0 = cup_sim.liquid_mass()[0]
+    assert m0 == pytest.approx(cup_sim.num_active()[0] * 1000.0 * SPACING**3)
+    # Tip over: rotate 150 deg about x in 0.5 s (~5 rad/s), then hold upside-down-ish.
+    for k in range(90):
+        t = min((k + 1) * DT / 0.5, 1.0)
+        q = fluid.axis_angle_quat([1, 0, 0], np.radians(150) * t)
+        cup_sim.step(np.concatenate([[0.1, 0.0, 0.0], q])[None], DT)
+    frac = cup_sim.spilled_fraction()[0]
+    # Most of the liquid must have left (> 60 %); liquid mass drops accordingly.
+    assert frac > 0.6, frac
+    assert cup_sim.liquid_mass()[0] < 0.4 * m0
+    x = cup_sim.positions()[0]
+    assert np.nanmin(x[:, 2]) >= -0.2 - 1e-4  # spilled liquid rests on the floor plane
+    cup_sim.set_obstacles(np.zeros((1, 0, 6)), floor_height=-1e3)

@@ -1,0 +1,167 @@
+"""Physical validation of the PBF liquid (hydrostatics, steady tilt, sloshing, leaks)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import fluid
+from fluid._sph import poly6
+
+# Same constants as conftest.py (kept local: tests/ is not a package).
+RADIUS, SPACING, DT = 0.035, 0.005, 0.01
+
+
+def identity_pose(x: float = 0.0) -> np.ndarray:
+    return np.array([[x, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
+
+
+OFFSET = 0.004  # cavity_offset of the cup_sim fixture
+
+
+def _active(x: np.ndarray) -> np.ndarray:
+    return x[~np.isnan(x[:, 0])]
+
+
+def test_hydrostatic_rest(cup_sim: fluid.PBFFluid) -> None:
+    cup_sim.reset(identity_pose())
+    n = int(cup_sim.num_active()[0])
+    # Expected free surface = liquid volume / cross-section.
+    h_expected = n * SPACING**3 / (np.pi * RADIUS**2)
+    heights = []
+    for k in range(150):
+        cup_sim.step(identity_pose(), DT)
+        if k >= 50 and k % 10 == 0:
+            x = _active(cup_sim.positions()[0])
+            # For a uniform column the mean particle height is half the column height.
+            heights.append(2.0 * (x[:, 2].mean() - OFFSET))
+    x = _active(cup_sim.positions()[0])
+    v = _active(cup_sim.velocities()[0])
+    # Surface height within 6 %: Jacobi PBF with 3 iterations leaves ~1-4 % hydrostatic
+    # compression plus the density deficit at wall corners (only the nearest wall is modelled).
+    assert abs(heights[-1] - h_expected) < 0.06 * h_expected, (heights[-1], h_expected)
+    # No drift: the height changes by less than a quarter spacing over the last 1 s.
+    assert np.ptp(heights) < 0.25 * SPACING, heights
+    # At rest: the bulk does not move (centre-of-mass speed < 5 mm/s).  Individual particle
+    # speeds carry PBF pressure noise of order g * dt_substep (~3 cm/s): each substep gravity
+    # adds g*dt and 3 Jacobi iterations remove it only approximately, so the per-particle
+    # bound is 2 g dt.
+    assert np.linalg.norm(v.mean(axis=0)) < 0.005, v.mean(axis=0)
+    assert np.linalg.norm(v, axis=1).mean() < 2 * 9.81 * DT / 3
+    # Density error in the interior (away from walls and free surface) within 3 %.
+    d = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=2)
+    rho = poly6(d, cup_sim.h).sum(axis=1) / cup_sim._s0
+    r = np.hypot(x[:, 0], x[:, 1])
+    z = x[:, 2] - OFFSET
+    inner = (r < RADIUS - cup_sim.h) & (z > cup_sim.h) & (z < h_expected - 1.5 * cup_sim.h)
+    assert inner.sum() > 50
+    assert abs(rho[inner].mean() - 1.0) < 0.03, rho[inner].mean()
+    # Static full cup: the liquid presses on the cup with its weight, -m g z (3 %: residual
+    # vertical jitter of the settling particles), and no torque about the axis origin.
+    w = cup_sim.cup_wrench()[0]
+    mg = cup_sim.liquid_mass()[0] * 9.81
+    assert abs(w[2] + mg) < 0.03 * mg, (w, mg)
+    assert np.all(np.abs(w[:2]) < 0.03 * mg)
+    assert cup_sim.spilled_fraction()[0] == 0.0
+
+
+def _column_slope(x_local: np.ndarray) -> float:
+    """Slope dz/dx of the free surface from volume-based column heights in x slabs.
+
+    h(x) = (particles in slab) * s^3 / (slab width s * chord 2 sqrt(R^2 - x^2)): uses every
+    particle, so it is far less noisy than fitting the topmost particles."""
+    edges = np.arange(-RADIUS + SPACING, RADIUS - SPACING + 1e-9, SPACING)
+    cs, hs = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        m = (x_local[:, 0] >= a) & (x_local[:, 0] < b)
+        c = 0.5 * (a + b)
+        chord = 2.0 * np.sqrt(RADIUS**2 - c**2)
+        cs.append(c)
+        hs.append(m.sum() * SPACING**2 / chord)
+    return float(np.polyfit(cs, hs, 1)[0])
+
+
+def test_free_surface_tilt_under_acceleration(cup_sim: fluid.PBFFluid, settled_state) -> None:
+    cup_sim.load_state_dict(settled_state)
+    a, t_ramp = 2.5, 0.3  # m/s^2; ramp the acceleration slower than the slosh period
+
+    def xc(t: float) -> float:
+        if t < t_ramp:
+            return a * t**3 / (6 * t_ramp)
+        return a * t_ramp**2 / 6 + a * t_ramp / 2 * (t - t_ramp) + 0.5 * a * (t - t_ramp) ** 2
+
+    slopes, fx = [], []
+    for k in range(90):
+        t = (k + 1) * DT
+        pose = identity_pose(x=xc(t))
+        cup_sim.step(pose, DT)
+        if t > 0.9 - 0.3:  # average over ~1 slosh period once the acceleration is steady
+            x = _active(cup_sim.positions()[0])
+            x[:, 0] -= pose[0, 0]
+            slopes.append(_column_slope(x))
+            fx.append(cup_sim.cup_wrench()[0, 0])
+    angle = np.degrees(np.arctan(-np.mean(slopes)))
+    expected = np.degrees(np.arctan(a / 9.81))
+    # 20 %: residual sloshing from the ramp, 7 particles across the radius, compressibility.
+    assert abs(angle - expected) < 0.2 * expected, (angle, expected)
+    # The liquid pushes back on the cup with -m a along x (15 %, same reasons).
+    m = cup_sim.liquid_mass()[0]
+    assert abs(np.mean(fx) + m * a) < 0.15 * m * a, (np.mean(fx), -m * a)
+    assert cup_sim.spilled_fraction()[0] == 0.0
+
+
+def test_first_sloshing_mode_period(cup_sim: fluid.PBFFluid, settled_state) -> None:
+    cup_sim.load_state_dict(settled_state)
+    amp, t_move = 0.01, 0.1  # 1 cm lateral move (half cosine over 0.1 s), then hold
+    com, ts = [], []
+    for k in range(100):
+        t = (k + 1) * DT
+        xcup = amp * 0.5 * (1 - np.cos(np.pi * min(t / t_move, 1.0)))
+        cup_sim.step(identity_pose(x=xcup), DT)
+        x = _active(cup_sim.positions()[0])
+        com.append(x[:, 0].mean() - xcup)
+        ts.append(t)
+    y, ts_a = np.array(com), np.array(ts)
+    ext = [ts_a[i] for i in range(1, len(y) - 1)
+           if (y[i] - y[i - 1]) * (y[i + 1] - y[i]) < 0 and ts_a[i] > t_move]
+    period = 2.0 * float(np.mean(np.diff(ext[:4])))  # from the first three half-periods
+    k = 1.8412 / RADIUS
+    n = settled_state["active"].sum()
+    depth = n * SPACING**3 / (np.pi * RADIUS**2)
+    theory = 2 * np.pi / np.sqrt(9.81 * k * np.tanh(k * depth))
+    # 12 %: the mode is resolved by ~14 particles across the diameter, PBF is slightly
+    # compressible and strongly damps the mode (only ~3 clean extrema are available).
+    assert abs(period - theory) < 0.12 * theory, (period, theory, ext)
+
+
+def test_no_leak_hard_shake(cup_sim: fluid.PBFFluid) -> None:
+    def run() -> tuple[np.ndarray, np.ndarray]:
+        cup_sim.reset(identity_pose(), fill_height=0.03)
+        n0 = cup_sim.num_active()[0]
+        worst = -1.0
+        for k in range(60):
+            t = (k + 1) * DT
+            # Smoothly enveloped (0.2 s) shake: 2 cm at 2 Hz (3 m/s^2) plus +-0.25 rad at 1.5 Hz
+            # about y, below the 3.5 Hz slosh resonance of the 3 cm fill so waves stay < rim.
+            env = 0.5 * (1 - np.cos(np.pi * min(t / 0.2, 1.0)))
+            ang = env * 0.25 * np.sin(2 * np.pi * 1.5 * t)
+            q = fluid.axis_angle_quat([0, 1, 0], ang)
+            pose = np.concatenate([[env * 0.02 * np.sin(2 * np.pi * 2 * t), 0.0, 0.0], q])[None]
+            cup_sim.step(pose, DT)
+            x = cup_sim.positions()[0]
+            assert not np.isnan(x[:n0]).any()
+            rot = fluid.quat_to_matrix(q)
+            local = (x[:n0] - pose[0, :3]) @ rot
+            local[:, 2] -= OFFSET
+            # Signed distance outside the (open-top) cavity: > 0 would mean through a wall.
+            worst = max(worst, float(cup_sim.cavities[0].sdf(local, open_top=True).max()))
+        assert cup_sim.num_active()[0] == n0
+        return cup_sim.positions(), np.array(worst)
+
+    pos1, worst = run()
+    # Every particle centre stays inside the cavity (tolerance 0: the projection keeps half a
+    # spacing from the walls; a tiny float slack of 1e-4 m is allowed).
+    assert worst < 1e-4, worst
+    assert cup_sim.spilled_fraction()[0] == 0.0
+    # Determinism on CPU: serial counting sort => identical neighbour order => identical sums.
+    pos2, _ = run()
+    np.testing.assert_array_equal(pos1, pos2)

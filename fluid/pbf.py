@@ -4,9 +4,11 @@ Design (why it looks like this):
 * All environments share one set of flat particle fields of size ``num_envs * P``; particle i
   belongs to env ``i // P``.  The neighbour grid is one hashed uniform grid (cell = h) whose key
   folds in the env index, so every env steps in the same few kernel launches.
-* One substep is one Taichi kernel with ~10 internal parallel loops (predict, grid counting sort,
-  neighbour list + lambda, then lambda/delta iterations, velocity update, XSPH).  Kernel launches
-  from Python cost 30-50 us on a small CPU, so fusing them is what makes small batches fast.
+* One substep is one Taichi kernel with 8 internal parallel loops (predict, serial grid counting
+  sort, neighbour list + first lambda, then lambda/delta iterations with the velocity update
+  fused into the last delta pass, XSPH).  Each parallel loop costs ~50-80 us of thread-pool
+  dispatch on a loaded 2-core CPU (a launch from Python 30-50 us), so fusing them is what makes
+  small batches fast; per step, the pose upload and the reduction are one launch each.
 * Simulation happens in the world frame.  The cup boundary is evaluated by transforming a particle
   into the cup frame with the cup pose interpolated at the end of the substep, so no fictitious
   forces are needed and a moving wall simply pushes particles (PBD style).
@@ -102,6 +104,8 @@ class PBFFluid:
         rest_speed: float = 0.03,
         rest_substeps: int = 30,
         max_boxes: int = 8,
+        particle_capacity: int = 0,
+        profile_capacity: int = 0,
     ) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
@@ -149,7 +153,10 @@ class PBFFluid:
             np.array([c.wall_thickness for c in cavities]))
         self.rest_density = 1000.0  # kg/m^3 (water)
         self.particle_mass = self.rest_density * s**3
-        self.P = max(len(c.lattice_fill(f, s)) for c, f in zip(cavities, cap_fill))
+        # particle_capacity / profile_capacity reserve room so set_cavities() can later swap in
+        # bigger cups without reallocating fields (which would recompile every kernel).
+        self.P = max(int(particle_capacity),
+                     max(len(c.lattice_fill(f, s)) for c, f in zip(cavities, cap_fill)))
         self.N = E * self.P
         # Reach of the cup geometry from the body origin: bounds wall speed from rotation.
         self._reach = np.array([
@@ -181,15 +188,17 @@ class PBFFluid:
         self.n_table = 64
         psi_w, psi_g = wall_tables(s, h, s0, self.n_table)
         self.max_nb = 64
-        self.cell_size = 0.5 * self.h
+        self.cell_size = 0.5 * self.h  # along x (keys are row-contiguous in x)
+        self.cell_yz = self.h  # along y and z: fewer (y, z) rows to visit per particle
         self.row_w = 16  # x cells per hash row (power of two)
         self.table_size = 1 << max(12, int(math.ceil(math.log2(max(8 * self.N, 2)))))
         self.max_boxes = int(max_boxes)
         self.is_cpu = self.arch == ti.cpu
 
         # ------------------------------------------------------------ geometry per env
-        nvin = max(len(c.inner_polyline()) for c in cavities)
-        nsol = max(len(c.solid_polyline(1.0)) for c in cavities)
+        nvin = max([int(profile_capacity)] + [len(c.inner_polyline()) for c in cavities])
+        nsol = max([2 * int(profile_capacity) + 2]
+                   + [len(c.solid_polyline(1.0)) for c in cavities])
         vin = np.zeros((E, nvin, 2), np.float32)
         sol = np.zeros((E, nsol, 2), np.float32)
         nv_in = np.zeros(E, np.int32)
@@ -231,8 +240,8 @@ class PBFFluid:
         self.blocksum = ti.field(ti.i32, self.nblocks + 1)
         self.imp = ti.Vector.field(3, ti.f32, N)  # impulse from the cup on each particle (N s)
         self.timp = ti.Vector.field(3, ti.f32, N)  # angular impulse about the cup origin
-        self.poseR = ti.Matrix.field(3, 3, ti.f32, (S + 1, E))
-        self.poseO = ti.Vector.field(3, ti.f32, (S + 1, E))
+        # Cup pose per substep boundary: [R | origin] (3 x 4), one upload per step.
+        self.poseT = ti.Matrix.field(3, 4, ti.f32, (S + 1, E))
         self.offset = ti.field(ti.f32, E)
         self.rimH = ti.field(ti.f32, E)
         self.rimR = ti.field(ti.f32, E)
@@ -246,7 +255,9 @@ class PBFFluid:
         self.box_h = ti.Vector.field(3, ti.f32, (E, self.max_boxes))
         self.psiW = ti.field(ti.f32, self.n_table + 1)
         self.psiG = ti.field(ti.f32, self.n_table + 1)
-        self.out = ti.field(ti.f32, (E, 10))  # F(3), tau(3), vmax, n_in_cup, n_spilled, n_act
+        # F(3), tau(3), vmax, n_in_cup, n_spilled, n_act: written by _reduce straight into this
+        # host array (an ndarray argument), which saves a separate to_numpy launch per step.
+        self._out = np.zeros((E, 10), np.float32)
         self._vec3 = vec3
 
         self.offset.from_numpy(self.cavity_offset.astype(np.float32))
@@ -326,8 +337,19 @@ class PBFFluid:
         return f[k] * (1.0 - a) + f[k + 1] * a
 
     @ti.func
+    def poseR(self, s: ti.i32, e: ti.i32):
+        m = self.poseT[s, e]
+        return ti.Matrix([[m[0, 0], m[0, 1], m[0, 2]], [m[1, 0], m[1, 1], m[1, 2]],
+                          [m[2, 0], m[2, 1], m[2, 2]]])
+
+    @ti.func
+    def poseO(self, s: ti.i32, e: ti.i32):
+        m = self.poseT[s, e]
+        return ti.Vector([m[0, 3], m[1, 3], m[2, 3]])
+
+    @ti.func
     def to_local(self, p, e: ti.i32, s: ti.i32):
-        q = self.poseR[s, e].transpose() @ (p - self.poseO[s, e])
+        q = self.poseR(s, e).transpose() @ (p - self.poseO(s, e))
         q[2] -= self.offset[e]
         return q
 
@@ -335,7 +357,7 @@ class PBFFluid:
     def from_local(self, q, e: ti.i32, s: ti.i32):
         ql = q
         ql[2] += self.offset[e]
-        return self.poseR[s, e] @ ql + self.poseO[s, e]
+        return self.poseR(s, e) @ ql + self.poseO(s, e)
 
     @ti.func
     def radial(self, q):
@@ -392,7 +414,7 @@ class PBFFluid:
             ql = ti.Vector([qn[0] * er[0], qn[0] * er[1], qn[1]])
             pn = self.from_local(ql, e, s)
             d_signed = self.margin
-        nw = self.poseR[s, e] @ ti.Vector([n_in[0] * er[0], n_in[0] * er[1], n_in[1]])
+        nw = self.poseR(s, e) @ ti.Vector([n_in[0] * er[0], n_in[0] * er[1], n_in[1]])
         return pn, d_signed, nw
 
     @ti.func
@@ -473,7 +495,7 @@ class PBFFluid:
     @ti.kernel
     def _substep(self, s: ti.i32, dt: ti.f32):
         P = ti.static(self.P)
-        inv_c = 1.0 / self.cell_size
+        inv_c = ti.Vector([1.0 / self.cell_size, 1.0 / self.cell_yz, 1.0 / self.cell_yz])
         # ---- 1. predict + project + cell key
         for i in range(self.N):
             st = self.state[i]
@@ -557,18 +579,18 @@ class PBFFluid:
                 e = i // P
                 pi = self.pA[i]
                 cnt = 0
-                # Cells are h/2 wide and keys are row-contiguous in x (see hash_key), so each
-                # (y, z) row of <= 5 cells is one or two contiguous ranges of the sorted array;
-                # rows farther than h from the particle are skipped.  Candidate volume is ~half
-                # that of the classic 27 cells of size h.
+                # Cells are h/2 wide in x and h in y, z; keys are row-contiguous in x (see
+                # hash_key), so each (y, z) row of <= 5 cells is one or two contiguous ranges of
+                # the sorted array.  Visiting a row (hash + range look-ups) costs far more than
+                # testing a candidate, so 9 coarse rows beat ~21 rows of h/2 cells (measured).
                 lo = ti.cast(ti.floor((pi - self.h) * inv_c), ti.i32)
                 hi = ti.cast(ti.floor((pi + self.h) * inv_c), ti.i32)
                 for cy in range(lo[1], hi[1] + 1):
-                    gy = ti.max(0.0, ti.max(cy * self.cell_size - pi[1],
-                                            pi[1] - (cy + 1) * self.cell_size))
+                    gy = ti.max(0.0, ti.max(cy * self.cell_yz - pi[1],
+                                            pi[1] - (cy + 1) * self.cell_yz))
                     for cz in range(lo[2], hi[2] + 1):
-                        gz = ti.max(0.0, ti.max(cz * self.cell_size - pi[2],
-                                                pi[2] - (cz + 1) * self.cell_size))
+                        gz = ti.max(0.0, ti.max(cz * self.cell_yz - pi[2],
+                                                pi[2] - (cz + 1) * self.cell_yz))
                         if gy * gy + gz * gz < self.h * self.h:
                             base = self.row_base(cy, cz, e)
                             k0 = lo[0] & (self.row_w - 1)
@@ -584,9 +606,7 @@ class PBFFluid:
                             cnt = self.scan_range(i, e, pi, cy, cz, lo[0], hi[0],
                                                   self.start[base], self.start[b1], cnt)
                 self.nbc[i] = cnt
-        for i in range(self.N):
-            st = self.state[i]
-            if st == IN_CUP or st == SPILLED:
+                # First lambda only needs i's own list: same loop (one launch less).
                 self.lam[i] = self.compute_lambda(i, self.pA)
         # ---- 4. Jacobi iterations
         for it in ti.static(range(self.iters)):
@@ -623,44 +643,15 @@ class PBFFluid:
                     dst[i] = pn
                     self.bd[i] = d
                     self.bn[i] = nw
+                    if ti.static(it == self.iters - 1):
+                        self.finish(i, st, e, pn, s, dt)
                 elif st == FROZEN:
                     dst[i] = src[i]
+                    if ti.static(it == self.iters - 1):
+                        self.vtmp[i] = ti.Vector([0.0, 0.0, 0.0])
         pf = ti.static(self.bufs[self.iters % 2])
-        # ---- 5. velocity, impulses on the cup, spill + freeze bookkeeping
-        for i in range(self.N):
-            st = self.state[i]
-            if st == IN_CUP or st == SPILLED:
-                e = i // P
-                p = pf[i]
-                v = (p - self.pos[i]) / dt
-                vn = v.norm()
-                if vn > self.max_speed:  # safety net against rare projection spikes
-                    v *= self.max_speed / vn
-                if st == IN_CUP:
-                    # Everything that moved p away from the free prediction is the cup acting
-                    # on the liquid (inter-particle corrections are pairwise antisymmetric and
-                    # central, so they cancel in the sums of force and torque).
-                    j_imp = self.particle_mass * (p - self.pp0[i]) / dt
-                    self.imp[i] += j_imp
-                    self.timp[i] += (p - self.poseO[s + 1, e]).cross(j_imp)
-                    q = self.to_local(p, e, s + 1)
-                    r = ti.sqrt(q[0] * q[0] + q[1] * q[1])
-                    hr = self.rimH[e]
-                    rr = self.rimR[e]
-                    if (q[2] > hr and r > rr) or q[2] > hr + rr or q[2] < -self.h:
-                        self.state[i] = SPILLED
-                        self.rest[i] = 0
-                else:
-                    if v.norm() < self.rest_speed:
-                        self.rest[i] += 1
-                        if self.rest[i] >= self.rest_substeps:
-                            self.state[i] = FROZEN
-                            v = ti.Vector([0.0, 0.0, 0.0])
-                    else:
-                        self.rest[i] = 0
-                self.vtmp[i] = v
-            elif st == FROZEN:
-                self.vtmp[i] = ti.Vector([0.0, 0.0, 0.0])
+        # ---- 5. velocity, impulses on the cup, spill + freeze bookkeeping: fused into the
+        #         last iteration above (it only touches particle i), see finish()
         # ---- 6. XSPH viscosity and commit
         for i in range(self.N):
             st = self.state[i]
@@ -678,6 +669,37 @@ class PBFFluid:
                     vi += self.xsph * acc
                 self.vel[i] = vi
                 self.pos[i] = pf[i]
+
+    @ti.func
+    def finish(self, i: ti.i32, st: ti.i32, e: ti.i32, p, s: ti.i32, dt: ti.f32):
+        """Velocity, impulses on the cup, spill + freeze bookkeeping of a moving particle."""
+        v = (p - self.pos[i]) / dt
+        vn = v.norm()
+        if vn > self.max_speed:  # safety net against rare projection spikes
+            v *= self.max_speed / vn
+        if st == IN_CUP:
+            # Everything that moved p away from the free prediction is the cup acting
+            # on the liquid (inter-particle corrections are pairwise antisymmetric and
+            # central, so they cancel in the sums of force and torque).
+            j_imp = self.particle_mass * (p - self.pp0[i]) / dt
+            self.imp[i] += j_imp
+            self.timp[i] += (p - self.poseO(s + 1, e)).cross(j_imp)
+            q = self.to_local(p, e, s + 1)
+            r = ti.sqrt(q[0] * q[0] + q[1] * q[1])
+            hr = self.rimH[e]
+            rr = self.rimR[e]
+            if (q[2] > hr and r > rr) or q[2] > hr + rr or q[2] < -self.h:
+                self.state[i] = SPILLED
+                self.rest[i] = 0
+        else:
+            if v.norm() < self.rest_speed:
+                self.rest[i] += 1
+                if self.rest[i] >= self.rest_substeps:
+                    self.state[i] = FROZEN
+                    v = ti.Vector([0.0, 0.0, 0.0])
+            else:
+                self.rest[i] = 0
+        self.vtmp[i] = v
 
     @ti.func
     def scan_range(self, i: ti.i32, e: ti.i32, pi, cy: ti.i32, cz: ti.i32, xlo: ti.i32,
@@ -721,7 +743,7 @@ class PBFFluid:
 
     # ================================================================== step-end reduction
     @ti.kernel
-    def _reduce(self):
+    def _reduce(self, out: ti.types.ndarray(dtype=ti.f32, ndim=2)):
         for e in range(self.num_envs):
             f = ti.Vector([0.0, 0.0, 0.0])
             tq = ti.Vector([0.0, 0.0, 0.0])
@@ -745,15 +767,15 @@ class PBFFluid:
                     if st != FROZEN:
                         vmax = ti.max(vmax, self.vel[i].norm())
             for a in ti.static(range(3)):
-                self.out[e, a] = f[a]
-                self.out[e, 3 + a] = tq[a]
-            self.out[e, 6] = vmax
-            self.out[e, 7] = n_in
-            self.out[e, 8] = n_sp
-            self.out[e, 9] = n_act
+                out[e, a] = f[a]
+                out[e, 3 + a] = tq[a]
+            out[e, 6] = vmax
+            out[e, 7] = n_in
+            out[e, 8] = n_sp
+            out[e, 9] = n_act
 
     def _collect(self, duration: float | None) -> None:
-        out = self.out.to_numpy().astype(np.float64)
+        out = self._out.astype(np.float64)
         if duration is not None and duration > 0:
             # Force/torque ON THE CUP = minus the impulse the cup gave the liquid, per second.
             self._wrench = -out[:, :6] / duration
@@ -763,6 +785,54 @@ class PBFFluid:
         self._counts = out[:, 7:10].round().astype(np.int64)
 
     # ================================================================== public API
+    def set_cavities(self, cavity: CupCavity | Sequence[CupCavity],
+                     cavity_offset: float | ArrayLike = 0.0) -> None:
+        """Swap in other cups (one per env) without reallocating or recompiling anything.
+
+        The new geometry must fit the capacities reserved at construction (particles per env,
+        see ``particle_capacity``; polyline points, see ``profile_capacity``). Call ``reset``
+        afterwards: the particles of the old cups are not carried over.
+        """
+        E = self.num_envs
+        cavities = [cavity] * E if isinstance(cavity, CupCavity) else list(cavity)
+        if len(cavities) != E or not all(isinstance(c, CupCavity) for c in cavities):
+            raise ValueError(f"need a CupCavity or a list of {E} CupCavity objects, got "
+                             f"{len(cavities)} items")
+        for k, c in enumerate(cavities):
+            if c.min_radius / self.spacing < 3.0:
+                raise ValueError(f"particle_spacing={self.spacing} m is too coarse for cavity "
+                                 f"{k} (min radius {c.min_radius} m): need at least 3 particles "
+                                 "across the radius")
+        offsets = self._per_env(cavity_offset, E, "cavity_offset")
+        base = np.where(offsets > 0, offsets, np.array([c.wall_thickness for c in cavities]))
+        nvin, nsol = self.vin.shape[1], self.vsol.shape[1]
+        vin = np.zeros((E, nvin, 2), np.float32)
+        sol = np.zeros((E, nsol, 2), np.float32)
+        nv_in = np.zeros(E, np.int32)
+        nv_sol = np.zeros(E, np.int32)
+        for e, c in enumerate(cavities):
+            a, b = c.inner_polyline(), c.solid_polyline(float(base[e]))
+            if len(a) > nvin or len(b) > nsol:
+                raise ValueError(f"cavity {e} has {len(a)}/{len(b)} profile points, more than "
+                                 f"the {nvin}/{nsol} reserved (raise profile_capacity)")
+            vin[e, : len(a)] = a
+            sol[e, : len(b)] = b
+            nv_in[e], nv_sol[e] = len(a), len(b)
+        self.cavities = cavities
+        self.cavity_offset = offsets
+        self.base_thickness = base
+        self._reach = np.array([
+            math.hypot(c.max_radius + c.wall_thickness, abs(off) + c.rim_height)
+            for c, off in zip(cavities, offsets)
+        ])
+        self.offset.from_numpy(offsets.astype(np.float32))
+        self.rimH.from_numpy(np.array([c.rim_height for c in cavities], np.float32))
+        self.rimR.from_numpy(np.array([c.rim_radius for c in cavities], np.float32))
+        self.nvin.from_numpy(nv_in)
+        self.nvsol.from_numpy(nv_sol)
+        self.vin.from_numpy(vin)
+        self.vsol.from_numpy(sol)
+
     def reset(
         self,
         cup_poses: Any,
@@ -821,7 +891,7 @@ class PBFFluid:
         self.vel.from_numpy(vel)
         self.state.from_numpy(state)
         self.rest.from_numpy(rest)
-        self._reduce()
+        self._reduce(self._out)
         wrench = self._wrench.copy()
         self._collect(None)
         wrench[envs] = 0.0
@@ -863,12 +933,11 @@ class PBFFluid:
             orig[k] = (1.0 - a) * prev[:, :3] + a * poses[:, :3]
         rots[n + 1:] = rots[n]
         orig[n + 1:] = orig[n]
-        self.poseR.from_numpy(rots)
-        self.poseO.from_numpy(orig)
+        self.poseT.from_numpy(np.concatenate([rots, orig[..., None]], axis=-1))
         h = dt / n
         for k in range(n):
             self._substep(k, h)
-        self._reduce()
+        self._reduce(self._out)
         self._collect(dt)
         self._prev_pose = poses.astype(np.float32)
 
@@ -972,7 +1041,7 @@ class PBFFluid:
         self.state.from_numpy(st.reshape(-1))
         self.rest.from_numpy(arrs["rest_steps"].astype(np.int32).reshape(-1))
         self._prev_pose = arrs["prev_pose"].astype(np.float32)
-        self._reduce()
+        self._reduce(self._out)
         self._collect(None)
         self._vmax = float(np.float32(arrs["max_speed"][0]))
         self._wrench = arrs["wrench"].astype(np.float64)

@@ -20,14 +20,16 @@ ENV_ID = "FMB-CupTransport-v1"
 
 @pytest.fixture(scope="module")
 def state_env():
-    env = gym.make(ENV_ID, split="in_domain", obs_mode="state", control_mode="pd_joint_pos")
+    # The liquid has its own tests (test_env_fluid.py); these check the rigid task quickly.
+    env = gym.make(ENV_ID, split="in_domain", obs_mode="state", control_mode="pd_joint_pos",
+                   fluid=False)
     yield env
     env.close()
 
 
 @pytest.mark.parametrize("split", SPLITS)
 def test_every_split_builds_and_steps(split):
-    env = gym.make(ENV_ID, split=split, obs_mode="state")
+    env = gym.make(ENV_ID, split=split, obs_mode="state", fluid=False)
     obs, info = env.reset(seed=1)
     assert obs.shape[0] == 1 and torch.isfinite(obs).all()
     assert env.unwrapped.episode_configs[0].split == split
@@ -39,7 +41,7 @@ def test_every_split_builds_and_steps(split):
 
 @pytest.mark.parametrize("obs_mode", ["state_dict", "rgbd", "pointcloud"])
 def test_observation_modes(obs_mode):
-    env = gym.make(ENV_ID, split="ood_scene", obs_mode=obs_mode,
+    env = gym.make(ENV_ID, split="ood_scene", obs_mode=obs_mode, fluid=False,
                    sensor_configs=dict(width=64, height=48))
     obs, _ = env.reset(seed=0)
     extra = obs["extra"]
@@ -60,7 +62,7 @@ def test_observation_modes(obs_mode):
 @pytest.mark.parametrize("control_mode,dim", [("pd_joint_pos", 8), ("pd_ee_delta_pose", 7),
                                               ("pd_ee_pose", 7)])
 def test_control_modes(control_mode, dim):
-    env = gym.make(ENV_ID, obs_mode="state", control_mode=control_mode)
+    env = gym.make(ENV_ID, obs_mode="state", control_mode=control_mode, fluid=False)
     assert env.action_space.shape[-1] == dim
     env.close()
 
@@ -187,7 +189,7 @@ def _config_index_with_family(family: str) -> int:
 
 
 def test_a_dropped_ball_stays_inside_every_cup_family():
-    env = gym.make("FMBTest-CupProbe-v0", split="train", obs_mode="state")
+    env = gym.make("FMBTest-CupProbe-v0", split="train", obs_mode="state", fluid=False)
     base = env.unwrapped
     for family in CUP_FAMILIES:
         env.reset(seed=0, options={"config_index": _config_index_with_family(family)})

@@ -14,7 +14,8 @@ from fmb_tasks.rollout import run_scripted_episode
 
 def test_scripted_episode_records_and_replays_from_env_states(tmp_path):
     result = run_scripted_episode("in_domain", config_index=0, seed=0, out_dir=tmp_path,
-                                  obs_mode="state", video=False)
+                                  obs_mode="state", video=False,
+                                  env_kwargs={"fluid": False})
     # The scripted reference solves this config; its scores are finite and plausible.
     assert result.success and result.ever_grasped
     assert 0 < result.orientation_error < 1.0 and result.max_tilt_deg < 15.0

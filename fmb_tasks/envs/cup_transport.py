@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
+import sapien
 import torch
 from mani_skill.agents.robots.panda.panda_wristcam import PandaWristCam
 from mani_skill.envs.sapien_env import BaseEnv
@@ -12,7 +14,9 @@ from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import sapien_utils
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
+from transforms3d.euler import euler2quat
 
+from fmb_tasks.envs.liquid import CupLiquid
 from fmb_tasks.envs.scene_builder import (
     ROBOT_BASE_POSE,
     ROBOT_REST_QPOS,
@@ -53,6 +57,14 @@ class CupTransportEnv(BaseEnv):
     **Goal Specification:**
     - the platform's top-centre position (``goal_pos``) and a language instruction naming the
       cup and the platform's colour (``info["instruction"]``, token ids in the obs extras).
+
+    **Task kwargs** (besides ManiSkill's own):
+    - ``split``: one of ``fmb_tasks.splits.SPLITS``;
+    - ``fluid`` (True): simulate the liquid (Taichi PBF) at every physics step;
+    - ``particle_spacing`` (0.005 m): liquid resolution, about 1-2.4k particles per cup;
+    - ``fluid_two_way`` (True): also apply the sloshing force to the cup (CPU backend);
+    - ``liquid_in_sensors`` (False): draw the liquid into the RGB observations;
+    - ``robot_init_qpos_noise`` (0.02 rad).
     """
 
     SUPPORTED_ROBOTS = ["panda_wristcam"]
@@ -65,6 +77,10 @@ class CupTransportEnv(BaseEnv):
         split: str = "train",
         robot_uids: str = "panda_wristcam",
         robot_init_qpos_noise: float = 0.02,
+        fluid: bool = True,
+        particle_spacing: float = 0.005,
+        fluid_two_way: bool = True,
+        liquid_in_sensors: bool = False,
         num_envs: int = 1,
         reconfiguration_freq: int | None = None,
         **kwargs: Any,
@@ -72,7 +88,18 @@ class CupTransportEnv(BaseEnv):
         check_split(split)
         if robot_uids not in self.SUPPORTED_ROBOTS:
             raise ValueError(f"unsupported robot {robot_uids!r}; valid: {self.SUPPORTED_ROBOTS}")
+        if particle_spacing <= 0:
+            raise ValueError(f"particle_spacing must be a positive length in m, got "
+                             f"{particle_spacing}")
         self.split = split
+        self.fluid_enabled = bool(fluid)
+        self.particle_spacing = float(particle_spacing)
+        # The liquid's mass is always carried by the cup body; with two-way coupling the
+        # low-pass-filtered sloshing force (see CupLiquid.sloshing_force) is applied as well.
+        self.fluid_two_way = bool(fluid_two_way)
+        # Draw the particles into the RGB observations too (videos always show them).
+        self.liquid_in_sensors = bool(liquid_in_sensors)
+        self.liquid: CupLiquid | None = None
         self.robot_init_qpos_noise = robot_init_qpos_noise
         self.episode_configs: list[EpisodeConfig] = []
         self._pending_configs: dict[int, EpisodeConfig] = {}
@@ -184,6 +211,15 @@ class CupTransportEnv(BaseEnv):
                 [c.platform_height for c in self.episode_configs], dtype=torch.float32)
             self.spill_fraction = torch.zeros(self.num_envs)
             self._accumulators = torch.zeros((self.num_envs, _ACC_SIZE))
+            self._cup_velocity = torch.zeros((self.num_envs, 3))
+        if self.fluid_enabled:
+            if self.liquid is None:
+                device = "cuda" if self.gpu_sim_enabled else "cpu"
+                self.liquid = CupLiquid(self.num_envs, self.particle_spacing, device)
+            boxes = np.array([[*c.platform_center_xy, c.platform_height / 2, c.platform_half_size,
+                               c.platform_half_size, c.platform_height / 2]
+                              for c in self.episode_configs])
+            self.liquid.load(assets, self.episode_configs, boxes)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
         for env, config in self._pending_configs.items():
@@ -197,10 +233,17 @@ class CupTransportEnv(BaseEnv):
                 0, self.robot_init_qpos_noise, len(ROBOT_REST_QPOS))
             qpos = np.asarray(noise).reshape(len(idx), -1) + ROBOT_REST_QPOS
             qpos[:, -2:] = 0.04  # gripper fully open
-            self.agent.reset(torch.as_tensor(qpos, dtype=torch.float32))
+            self.agent.reset(torch.as_tensor(qpos, dtype=torch.float32, device=self.device))
             self.agent.robot.set_pose(ROBOT_BASE_POSE)
             self._accumulators[env_idx] = 0.0
             self.spill_fraction[env_idx] = 0.0
+            self._cup_velocity[env_idx] = 0.0
+        if self.liquid is not None:
+            # Initial cup poses straight from the configs: on the GPU backend the new poses
+            # are not readable from the simulator until the next fetch.
+            poses = np.array([[*self.episode_configs[i].cup_xy, 0.0,
+                               *euler2quat(0, 0, self.episode_configs[i].cup_yaw)] for i in idx])
+            self.liquid.reset(poses, idx, self.liquid.fill_heights(self.episode_configs, idx))
 
     def _refresh_pose_tensors(self) -> None:
         """Per-episode values that may change without a rebuild (cup and platform poses)."""
@@ -223,6 +266,29 @@ class CupTransportEnv(BaseEnv):
         q = self.cup.pose.q
         cos_tilt = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
         return torch.arccos(torch.clamp(cos_tilt, -1.0, 1.0))
+
+    def _before_simulation_step(self) -> None:
+        super()._before_simulation_step()
+        if self.liquid is None or not self.fluid_two_way or self.gpu_sim_enabled:
+            # GPU: applying per-step forces needs PhysX's GPU force buffers; not done yet.
+            return
+        dt = 1.0 / self.sim_freq
+        velocity = self.cup.linear_velocity
+        acceleration = ((velocity - self._cup_velocity) / dt).cpu().numpy()
+        self._cup_velocity = velocity.clone()
+        force = self.liquid.sloshing_force(acceleration, dt)
+        body = self.cup._objs[0].find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        body.add_force_torque(force[0].tolist(), [0.0, 0.0, 0.0])
+
+    def _after_simulation_step(self) -> None:
+        super()._after_simulation_step()
+        if self.liquid is None:
+            return
+        if self.gpu_sim_enabled:
+            self.scene._gpu_fetch_all()
+        self.liquid.step(self.cup.pose.raw_pose.cpu().numpy(), 1.0 / self.sim_freq)
+        self.spill_fraction = torch.as_tensor(self.liquid.spilled_fraction(),
+                                              dtype=torch.float32, device=self.device)
 
     def _after_control_step(self) -> None:
         super()._after_control_step()
@@ -330,13 +396,106 @@ class CupTransportEnv(BaseEnv):
                                         info: dict) -> torch.Tensor:
         return self.compute_dense_reward(obs=obs, action=action, info=info) / 6.0
 
+    # ------------------------------------------------------------------------ render --
+    def render_rgb_array(self, camera_name: str | None = None):
+        images = super().render_rgb_array(camera_name)
+        if self.liquid is None or images is None or len(self._human_render_cameras) != 1:
+            return images
+        camera = next(iter(self._human_render_cameras.values()))
+        depth = camera.get_obs(rgb=False, depth=True, position=False,
+                               segmentation=False)["depth"]
+        return self._draw_liquid(images, depth, camera.get_params())
+
+    def _get_obs_sensor_data(self, apply_texture_transforms: bool = True) -> dict:
+        data = super()._get_obs_sensor_data(apply_texture_transforms)
+        if self.liquid is None or not self.liquid_in_sensors or not apply_texture_transforms:
+            return data
+        for name, images in data.items():
+            if "rgb" in images and "depth" in images:
+                images["rgb"] = self._draw_liquid(images["rgb"], images["depth"],
+                                                  self._sensors[name].get_params())
+        return data
+
+    def _draw_liquid(self, images: torch.Tensor, depth_mm: torch.Tensor,
+                     params: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Project the particles into a camera image with a depth test against the scene, so
+        liquid behind an opaque wall stays hidden and liquid seen over the rim or spilled shows.
+
+        ``images`` (E, H, W, 3) uint8, ``depth_mm`` (E, H, W, 1) in millimetres (ManiSkill's
+        convention), ``params`` the camera's ``get_params()`` (OpenCV extrinsics/intrinsics).
+        """
+        depth = depth_mm.cpu().numpy()[..., 0].astype(np.float64) / 1000.0
+        out = images.cpu().numpy().copy()
+        positions = self.liquid.positions()
+        height, width = depth.shape[1:]
+        for env in range(out.shape[0]):
+            points = positions[env][~np.isnan(positions[env, :, 0])]
+            extrinsic = params["extrinsic_cv"][env].cpu().numpy()
+            intrinsic = params["intrinsic_cv"][env].cpu().numpy()
+            cam = points @ extrinsic[:3, :3].T + extrinsic[:3, 3]
+            cam = cam[cam[:, 2] > 1e-3]
+            if not len(cam):
+                continue
+            uv = (cam @ intrinsic.T)[:, :2] / cam[:, 2:3]
+            u, v, z = uv[:, 0].astype(int), uv[:, 1].astype(int), cam[:, 2]
+            inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+            u, v, z = u[inside], v[inside], z[inside]
+            # Depth 0 means "nothing rendered there" (sky): nothing occludes the particle.
+            scene_depth = depth[env, v, u]
+            visible = (scene_depth == 0) | (z <= scene_depth + 0.5 * self.particle_spacing)
+            if not visible.any():
+                continue
+            radius = max(1, int(round(intrinsic[0, 0] * 0.5 * self.particle_spacing /
+                                      float(np.median(z[visible])))))
+            layer = out[env].copy()
+            for x, y in zip(u[visible], v[visible]):
+                cv2.circle(layer, (int(x), int(y)), radius, (60, 140, 235), -1)
+            out[env] = cv2.addWeighted(layer, 0.8, out[env], 0.2, 0)
+        return torch.as_tensor(out, device=images.device)
+
     # ------------------------------------------------------------------- state dicts --
     def get_state_dict(self) -> dict:
         state = super().get_state_dict()
         # Every entry is (num_envs, D): ManiSkill's replay tool indexes states as 2-D arrays.
         state["task"] = {"accumulators": self._accumulators.clone(),
                          "spill_fraction": self.spill_fraction[:, None].clone()}
+        if self.liquid is not None:
+            state["fluid"] = self._fluid_state_per_env()
         return state
+
+    def _fluid_state_per_env(self) -> dict[str, torch.Tensor]:
+        """The liquid's state as (num_envs, D) tensors, compact enough to record every step:
+        positions in float32, velocities in float16, flags as uint8. Per-solver scalars
+        (the CFL speed) are repeated for each env."""
+        out = {}
+        for key, value in self.liquid.state_dict().items():
+            value = np.asarray(value)
+            if value.shape[0] != self.num_envs:
+                value = np.broadcast_to(value.reshape(1, -1), (self.num_envs, value.size))
+            per_env = value.reshape(self.num_envs, -1)
+            if key == "velocities":
+                per_env = per_env.astype(np.float16)
+            elif per_env.dtype == np.bool_:
+                per_env = per_env.astype(np.uint8)
+            out[key] = torch.as_tensor(np.ascontiguousarray(per_env))
+        return out
+
+    def _load_fluid_state(self, saved: dict, env_idx: torch.Tensor | None) -> None:
+        rows = slice(None) if env_idx is None else env_idx.cpu().numpy()
+        merged = {}
+        for key, template in self.liquid.state_dict().items():
+            template = np.asarray(template)
+            if key not in saved:
+                merged[key] = template
+                continue
+            value = np.asarray(torch.as_tensor(saved[key]).cpu())
+            if template.shape[0] != self.num_envs:  # solver-wide scalar, repeated per env
+                merged[key] = value.reshape(-1, template.size).max(0).astype(template.dtype)
+                continue
+            per_env = template.reshape(self.num_envs, -1).copy()
+            per_env[rows] = value.reshape(per_env[rows].shape)
+            merged[key] = per_env.reshape(template.shape).astype(template.dtype)
+        self.liquid.load_state_dict(merged)
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None) -> None:
         super().set_state_dict(state, env_idx)
@@ -344,6 +503,8 @@ class CupTransportEnv(BaseEnv):
         if task is None:
             # Older trajectory files hold only PhysX state; keep the running accumulators.
             return
+        if self.liquid is not None and "fluid" in state:
+            self._load_fluid_state(state["fluid"], env_idx)
         idx = slice(None) if env_idx is None else env_idx
         for key, target in (("accumulators", self._accumulators),
                             ("spill_fraction", self.spill_fraction)):

@@ -1,0 +1,139 @@
+"""The Taichi liquid inside FMB-CupTransport-v1: spill, state dicts, rendering, cup swaps."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from mani_skill.utils.structs.pose import Pose
+from transforms3d.euler import euler2quat
+
+import fluid
+import fmb_tasks  # noqa: F401
+from fmb_tasks.splits import episode_config
+
+
+@pytest.fixture(scope="module")
+def liquid_env():
+    # A coarse spacing keeps the particle count (and the test time) small.
+    env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode="state",
+                   control_mode="pd_joint_pos", render_mode="rgb_array", particle_spacing=0.006)
+    yield env
+    env.close()
+
+
+def _hold(env, steps: int) -> dict:
+    qpos = env.unwrapped.agent.robot.get_qpos()[0, :8].numpy().astype(np.float32)
+    for _ in range(steps):
+        *_, info = env.step(qpos)
+    return info
+
+
+def _blue_pixels(image: np.ndarray) -> int:
+    rgb = image.astype(int)
+    return int(((rgb[..., 2] > 180) & (rgb[..., 0] < 110) & (rgb[..., 1] > 100)
+                & (rgb[..., 1] < 180)).sum())
+
+
+def test_liquid_at_rest_stays_in_the_cup_and_its_mass_is_carried(liquid_env):
+    base = liquid_env.unwrapped
+    liquid_env.reset(seed=0, options={"config_index": 1})
+    sim = base.liquid.sim
+    assert sim.num_active()[0] > 100
+    info = _hold(liquid_env, 10)
+    assert info["spill_fraction"].item() == 0.0
+    points = sim.positions()[0]
+    points = points[~np.isnan(points[:, 0])]
+    cup = base.cup.pose.p[0].numpy()
+    asset = base.scene_builder.cup_assets[0]
+    radial = np.hypot(points[:, 0] - cup[0], points[:, 1] - cup[1])
+    assert radial.max() < asset.cavity_radii.max()
+    assert points[:, 2].min() > cup[2] + asset.cavity_floor_z - 1e-3
+    # The cup body is heavier than its wall alone by the liquid's mass (within 10%: the
+    # analytic fill volume vs. a particle lattice at 7 mm spacing).
+    wall_mass = asset.empty_mass(1200.0)
+    carried = base.scene_builder.cup_masses[0] - wall_mass
+    assert carried == pytest.approx(sim.liquid_mass()[0], rel=0.1)
+
+
+def test_tipping_the_cup_spills_and_fails_the_episode(liquid_env):
+    base = liquid_env.unwrapped
+    liquid_env.reset(seed=0, options={"config_index": 1})
+    clean = liquid_env.render()[0].numpy()
+    goal = base.goal_pos[0].tolist()
+    cup_p = base.cup.pose.p[0].tolist()
+    base.cup.set_pose(Pose.create_from_pq(
+        p=torch.tensor([[cup_p[0], cup_p[1], 0.06]]),
+        q=torch.tensor(np.array([euler2quat(np.deg2rad(110), 0, 0)]), dtype=torch.float32)))
+    info = _hold(liquid_env, 25)
+    assert info["spill_fraction"].item() > 0.5
+    # Spilled liquid is drawn in the video frames.
+    assert _blue_pixels(liquid_env.render()[0].numpy()) > _blue_pixels(clean) + 200
+    # Even a perfectly placed cup fails once the liquid is on the table.
+    base.cup.set_pose(Pose.create_from_pq(p=torch.tensor([goal])))
+    base.cup.set_linear_velocity(torch.zeros((1, 3)))
+    info = base.evaluate()
+    assert info["is_placed"] and not info["success"]
+
+
+def test_fluid_state_round_trips_through_the_env_state_dict(liquid_env):
+    base = liquid_env.unwrapped
+    liquid_env.reset(seed=0, options={"config_index": 1})
+    _hold(liquid_env, 3)
+    saved = base.get_state_dict()
+    assert saved["fluid"]["positions"].shape[0] == 1
+    before = base.liquid.positions().copy()
+    base.cup.set_pose(Pose.create_from_pq(
+        p=base.cup.pose.p.clone(),
+        q=torch.tensor(np.array([euler2quat(np.deg2rad(120), 0, 0)]), dtype=torch.float32)))
+    _hold(liquid_env, 10)
+    assert base.evaluate()["spill_fraction"].item() > 0.2
+    base.set_state_dict(saved)
+    np.testing.assert_allclose(base.liquid.positions(), before, atol=1e-6)
+    assert base.liquid.spilled_fraction()[0] == 0.0
+    assert base.spill_fraction[0].item() == 0.0
+
+
+def test_a_new_cup_reuses_the_solver_with_its_own_cavity(liquid_env):
+    base = liquid_env.unwrapped
+    liquid_env.reset(seed=0, options={"config_index": 1})
+    solver = base.liquid.sim
+    first_cup = base.episode_configs[0].cup
+    other = next(i for i in range(2, 50)
+                 if episode_config("in_domain", i).cup.family != first_cup.family)
+    liquid_env.reset(seed=0, options={"config_index": other})
+    assert base.liquid.sim is solver  # swapped with set_cavities, not rebuilt (no recompile)
+    asset = base.scene_builder.cup_assets[0]
+    fill = base.episode_configs[0].fill_fraction * float(asset.cavity_heights[-1])
+    cavity = fluid.CupCavity.from_profile(asset.cavity_radii, asset.cavity_heights,
+                                          wall_thickness=asset.params.wall_thickness)
+    assert solver.num_active()[0] == len(cavity.lattice_fill(fill, base.particle_spacing))
+    info = _hold(liquid_env, 5)
+    assert info["spill_fraction"].item() == 0.0
+    points = solver.positions()[0]
+    points = points[~np.isnan(points[:, 0])]
+    cup = base.cup.pose.p[0].numpy()
+    assert np.hypot(points[:, 0] - cup[0], points[:, 1] - cup[1]).max() < asset.cavity_radii.max()
+
+
+def test_spill_tolerance_configs_are_fillable():
+    # Every fill level a split can draw fits under its cup's rim at the default spacing.
+    for split in ("train", "ood_object"):
+        for index in range(20):
+            config = episode_config(split, index)
+            assert 0.5 <= config.fill_fraction <= 0.7
+
+
+def test_sloshing_force_is_small_at_rest_and_appears_when_the_cup_is_jolted(liquid_env):
+    base = liquid_env.unwrapped
+    liquid_env.reset(seed=0, options={"config_index": 1})
+    assert base.fluid_two_way
+    _hold(liquid_env, 10)
+    weight = base.liquid.sim.liquid_mass()[0] * 9.81
+    # At rest the rigid model (the cup carries the liquid's mass) explains the liquid's force:
+    # the residual is a few percent of its weight (particle pressure noise).
+    assert np.linalg.norm(base.liquid._slosh[0]) < 0.1 * weight
+    base.cup.set_linear_velocity(torch.tensor([[0.6, 0.0, 0.0]]))
+    _hold(liquid_env, 1)
+    assert np.linalg.norm(base.liquid._slosh[0]) > 0.1 * weight

@@ -1,8 +1,9 @@
 """Throughput of FMB-CupTransport-v1 on this machine, measured side by side in one run.
 
-Prints control steps/s for each observation mode (random pd_joint_delta_pos actions, one CPU
-env, no scene rebuild inside the timed loop), their ratio to the state mode, and the asset
-build time per cup family (cold cache vs. warm cache). Ends with one JSON line.
+Prints control steps/s for each observation mode with the liquid off and on (random
+pd_joint_delta_pos actions, one CPU env, no scene rebuild inside the timed loop), each one's
+ratio to state-without-liquid, and the asset build time per cup family (cold cache vs. warm
+cache). Ends with one JSON line.
 
     python benchmarks/bench_env.py --steps 200
 """
@@ -31,9 +32,9 @@ class Args:
     cups_per_family: int = 3
 
 
-def env_steps_per_second(obs_mode: str, steps: int) -> float:
+def env_steps_per_second(obs_mode: str, steps: int, liquid: bool) -> float:
     env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode=obs_mode,
-                   control_mode="pd_joint_delta_pos")
+                   control_mode="pd_joint_delta_pos", fluid=liquid)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     actions = rng.uniform(-0.3, 0.3, (steps + 10, *env.action_space.shape)).astype(np.float32)
@@ -65,9 +66,10 @@ def asset_build_seconds(per_family: int) -> dict[str, dict[str, float]]:
 
 
 def main(args: Args) -> None:
-    rates = {mode: env_steps_per_second(mode, args.steps) for mode in args.obs_modes}
-    base = rates.get("state", next(iter(rates.values())))
-    print("| obs mode | control steps/s | ratio to state |\n|---|---|---|")
+    rates = {f"{mode}{'+liquid' if liquid else ''}": env_steps_per_second(mode, args.steps, liquid)
+             for mode in args.obs_modes for liquid in (False, True)}
+    base = next(iter(rates.values()))
+    print("| obs mode | control steps/s | ratio to the first row |\n|---|---|---|")
     for mode, rate in rates.items():
         print(f"| {mode} | {rate:.1f} | {rate / base:.2f} |")
     builds = asset_build_seconds(args.cups_per_family)

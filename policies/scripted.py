@@ -2,7 +2,7 @@
 
 It reads the cup and platform from the simulator and drives the end effector in absolute pose
 control (``pd_ee_pose``) through side-grasp waypoints with minimum-jerk timing:
-pre-grasp -> grasp -> close -> lift -> carry -> lower -> open -> retreat.
+hover -> pre-grasp -> grasp -> close -> lift -> carry -> lower -> open -> retreat.
 
 This is not the paper's planner (that is the demo-generation pipeline's mplib + TOPP-RA
 planner); it is the simplest competent mover, used to exercise the task end to end and as a
@@ -68,8 +68,12 @@ class ScriptedTransportPolicy:
         above_place = np.array([place[0], place[1], lift[2]])
         retreat = place - self.standoff * d
         carry_time = max(1.5, np.linalg.norm(above_place - lift) / self.speed)
+        # Reach the pre-grasp from above: a straight line from the start pose can sweep the hand
+        # through a wide cup and knock it over.
+        hover = np.array([pre[0], pre[1], max(tcp0[2], grasp_z + 0.12)])
         self.segments = [
-            Segment(pre, max(1.5, np.linalg.norm(pre - tcp0) / 0.2), GRIPPER_OPEN),
+            Segment(hover, max(1.2, np.linalg.norm(hover - tcp0) / 0.2), GRIPPER_OPEN),
+            Segment(pre, 1.2, GRIPPER_OPEN),
             Segment(grasp, 1.2, GRIPPER_OPEN),
             Segment(grasp, 0.8, GRIPPER_CLOSED),
             Segment(lift, 1.5, GRIPPER_CLOSED),

@@ -123,7 +123,8 @@ class CupTransportEnv(BaseEnv):
 
     @property
     def _default_human_render_camera_configs(self) -> CameraConfig:
-        pose = sapien_utils.look_at([0.55, 0.65, 0.55], [-0.05, 0.0, 0.08])
+        # High enough to look into an upright cup: the liquid shows in the videos.
+        pose = sapien_utils.look_at([0.45, 0.55, 0.85], [-0.15, 0.0, 0.08])
         return CameraConfig("render_camera", pose, 512, 512, 1.0, 0.01, 10)
 
     # ---------------------------------------------------------------------- episodes --

@@ -89,10 +89,16 @@ def test_fluid_state_round_trips_through_the_env_state_dict(liquid_env):
         q=torch.tensor(np.array([euler2quat(np.deg2rad(120), 0, 0)]), dtype=torch.float32)))
     _hold(liquid_env, 10)
     assert base.evaluate()["spill_fraction"].item() > 0.2
+    spilled_state = base.get_state_dict()
+    spilled = base.evaluate()["spill_fraction"].item()
     base.set_state_dict(saved)
     np.testing.assert_allclose(base.liquid.positions(), before, atol=1e-6)
     assert base.liquid.spilled_fraction()[0] == 0.0
     assert base.spill_fraction[0].item() == 0.0
+    # What a replay with --use-env-states does: the recorded spill comes back exactly.
+    base.set_state_dict(spilled_state)
+    assert base.evaluate()["spill_fraction"].item() == spilled
+    assert base.liquid.spilled_fraction()[0] == pytest.approx(spilled, abs=1e-6)
 
 
 def test_a_new_cup_reuses_the_solver_with_its_own_cavity(liquid_env):

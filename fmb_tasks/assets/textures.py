@@ -107,3 +107,27 @@ def texture_path(name: str, cache_dir: Path | None = None) -> Path:
         cv2.imwrite(str(tmp), cv2.cvtColor(TEXTURES[name](), cv2.COLOR_RGB2BGR))
         os.replace(tmp, path)
     return path
+
+
+def tiled_plane_path(name: str, half_x: float, half_y: float, tile: float = 0.4,
+                     cache_dir: Path | None = None) -> Path:
+    """An OBJ quad (z = 0, normal +z) of ``2 half_x x 2 half_y`` m showing ``name`` tiled every
+    ``tile`` m. A box's own UVs stretch one image over a whole face, which blurs wood grain
+    over a 1.2 m table top."""
+    image = texture_path(name, cache_dir)
+    directory = image.parent
+    stem = f"plane-{name}-{half_x:.3f}-{half_y:.3f}-{tile:.3f}"
+    obj = directory / f"{stem}.obj"
+    if not obj.exists():
+        ru, rv = 2 * half_x / tile, 2 * half_y / tile
+        (directory / f"{stem}.mtl").write_text(
+            f"newmtl surface\nKd 1 1 1\nKs 0 0 0\nmap_Kd {image.name}\n")
+        text = (f"mtllib {stem}.mtl\n"
+                f"v {-half_x} {-half_y} 0\nv {half_x} {-half_y} 0\n"
+                f"v {half_x} {half_y} 0\nv {-half_x} {half_y} 0\n"
+                f"vt 0 0\nvt {ru} 0\nvt {ru} {rv}\nvt 0 {rv}\nvn 0 0 1\n"
+                "usemtl surface\nf 1/1/1 2/2/1 3/3/1\nf 1/1/1 3/3/1 4/4/1\n")
+        tmp = directory / f".{stem}.{os.getpid()}.obj"
+        tmp.write_text(text)
+        os.replace(tmp, obj)
+    return obj

@@ -19,7 +19,7 @@ from mani_skill.utils.structs.pose import Pose
 from transforms3d.euler import euler2quat
 
 from fmb_tasks.assets.cups import CupAsset, build_cup_asset
-from fmb_tasks.assets.textures import texture_path
+from fmb_tasks.assets.textures import texture_path, tiled_plane_path
 from fmb_tasks.splits import PLATFORM_COLOURS, EpisodeConfig
 
 TABLE_CENTER_X = -0.12
@@ -140,6 +140,11 @@ class CupTransportSceneBuilder:
         builder.add_box_collision(pose=local, half_size=half)
         builder.add_box_visual(pose=local, half_size=half,
                                material=_textured_material(config.scene.table_texture))
+        # The top face again as a quad with the texture tiled at its real scale, a hair above
+        # the box so it wins the depth test.
+        builder.add_visual_from_file(
+            str(tiled_plane_path(config.scene.table_texture, half[0], half[1])),
+            pose=sapien.Pose([0.0, 0.0, 5e-4]))
         builder.initial_pose = sapien.Pose([TABLE_CENTER_X, 0.0, 0.0])
         builder.set_scene_idxs([idx])
         return builder.build_kinematic(name=f"table-{idx}")

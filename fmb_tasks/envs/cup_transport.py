@@ -22,8 +22,8 @@ from fmb_tasks.envs.scene_builder import (
     ROBOT_REST_QPOS,
     CupTransportSceneBuilder,
 )
-from fmb_tasks.language import MAX_TOKENS, tokenize
-from fmb_tasks.splits import SPLITS, EpisodeConfig, check_split, episode_config, num_configs
+from fmb_tasks.language import tokenize
+from fmb_tasks.splits import EpisodeConfig, check_split, episode_config, num_configs
 
 SPILL_TOLERANCE = 0.05  # success needs less than 5% of the particles spilled (paper)
 UPRIGHT_TOLERANCE_DEG = 10.0  # a placed cup must stand within 10 deg of vertical
@@ -514,4 +514,4 @@ class CupTransportEnv(BaseEnv):
                 target[idx] = value.reshape(target[idx].shape)
 
 
-__all__ = ["CupTransportEnv", "SPLITS", "MAX_TOKENS"]
+__all__ = ["CupTransportEnv"]

@@ -1,0 +1,286 @@
+"""The benchmark protocol: run a policy over fixed configs of each split and several seeds.
+
+Metrics follow the paper: SR is the percentage of all trials that succeed (grasped, carried,
+placed upright, released, spill below 5%); OE, MTA and TS are averaged over successful trials
+only. Each is computed per (split, seed) and then reported as mean and standard deviation
+across seeds. Episodes are written one JSON line each as they finish, so an interrupted run
+resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import multiprocessing as mp
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fmb_tasks.splits import EVAL_SPLITS, check_split, num_configs
+
+ENV_ID = "FMB-CupTransport-v1"
+METRIC_KEYS = ("orientation_error", "max_tilt_deg", "trajectory_smoothness")
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    policy: str
+    splits: tuple[str, ...] = EVAL_SPLITS
+    num_configs: int = 50
+    seeds: tuple[int, ...] = (0, 1, 2)
+    obs_mode: str = "state"
+    max_steps: int = 300
+    fluid: bool = True
+    # ManiSkill's evaluation conventions, recorded in the output.
+    sim_backend: str = "physx_cpu"
+    ignore_terminations: bool = True
+    reconfiguration_freq: int = 1
+
+    def validate(self) -> None:
+        for split in self.splits:
+            check_split(split)
+            if split == "train":
+                raise ValueError("evaluate on in_domain, ood_object, ood_scene or "
+                                 "ood_object_scene, not on the training split")
+        if not 1 <= self.num_configs <= min(num_configs(s) for s in self.splits):
+            raise ValueError(f"num_configs must be in 1..50, got {self.num_configs}")
+        if not self.seeds:
+            raise ValueError("need at least one seed")
+
+
+@dataclass
+class EpisodeOutcome:
+    split: str
+    seed: int
+    config_index: int
+    success: bool
+    spill_fraction: float
+    orientation_error: float
+    max_tilt_deg: float
+    trajectory_smoothness: float
+    steps: int
+    cup_instance: str = ""
+    video: str | None = None
+
+    @property
+    def key(self) -> tuple[str, int, int]:
+        return (self.split, self.seed, self.config_index)
+
+
+@dataclass
+class _Job:
+    settings: EvalSettings
+    split: str
+    seed: int
+    config_index: int
+    video_dir: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+_WORKER_ENV: dict[str, Any] = {}
+
+
+def _worker_env(kwargs: dict[str, Any]) -> Any:
+    """This process's env for ``kwargs``, kept between trials: a new env means a new liquid
+    solver, and Taichi compiles kernels per solver (seconds each time)."""
+    import gymnasium as gym
+
+    key = json.dumps(kwargs, sort_keys=True)
+    if _WORKER_ENV.get("key") != key:
+        if "env" in _WORKER_ENV:
+            _WORKER_ENV["env"].close()
+        _WORKER_ENV.update(key=key, env=gym.make(ENV_ID, **kwargs))
+    return _WORKER_ENV["env"]
+
+
+def run_trial(job: _Job) -> EpisodeOutcome:
+    """One trial in a fresh env (CPU backend: one env per process)."""
+    import gymnasium as gym
+    import torch
+
+    import fmb_tasks  # noqa: F401
+    from fmb_tasks import metrics
+    from policies.base import make_policy
+
+    settings = job.settings
+    policy = make_policy(settings.policy)
+    name = f"{job.split}_cfg{job.config_index:02d}_seed{job.seed}"
+    kwargs = dict(split=job.split, obs_mode=settings.obs_mode, control_mode=policy.control_mode,
+                  fluid=settings.fluid, max_episode_steps=settings.max_steps,
+                  reconfiguration_freq=settings.reconfiguration_freq)
+    if job.video_dir:
+        from mani_skill.utils.wrappers.record import RecordEpisode
+
+        env = RecordEpisode(gym.make(ENV_ID, render_mode="rgb_array", **kwargs),
+                            output_dir=job.video_dir, save_trajectory=False, save_video=True,
+                            video_fps=20, max_steps_per_video=settings.max_steps)
+    else:
+        env = _worker_env(kwargs)
+    try:
+        obs, info = env.reset(seed=job.seed, options={"config_index": job.config_index})
+        policy.reset(env)
+        dt = env.unwrapped.control_dt
+        tilts, tcps, step, finished = [], [], 0, False
+        while not finished:
+            action = policy.act(obs, step)
+            chunk = action if action.ndim == 3 else action[:, None]
+            for k in range(chunk.shape[1]):
+                obs, _, terminated, _, info = env.step(chunk[:, k])
+                tilts.append(float(info["tilt_rad"].reshape(-1)[0]))
+                tcps.append(info["tcp_pos"][0].cpu().numpy())
+                step += 1
+                # With ignore_terminations (the default) an episode always runs max_steps and
+                # success is judged at its end, as ManiSkill's evaluation does.
+                finished = step >= settings.max_steps or (
+                    not settings.ignore_terminations and bool(torch.as_tensor(terminated).any()))
+                if finished:
+                    break
+        scores = metrics.episode_metrics(np.array(tilts), np.array(tcps), dt)
+        config = env.unwrapped.episode_configs[0]
+        outcome = EpisodeOutcome(
+            split=job.split, seed=job.seed, config_index=job.config_index,
+            success=bool(info["success"].reshape(-1)[0]),
+            spill_fraction=float(info["spill_fraction"].reshape(-1)[0]), steps=step,
+            cup_instance=config.cup_instance, **scores)
+    finally:
+        if job.video_dir:
+            env.close()
+    if job.video_dir:
+        numbered = Path(job.video_dir) / "0.mp4"
+        if numbered.exists():
+            target = Path(job.video_dir) / f"{name}.mp4"
+            numbered.replace(target)
+            outcome.video = str(target)
+    return outcome
+
+
+def aggregate(outcomes: list[EpisodeOutcome]) -> dict[str, Any]:
+    """Per split: per-seed SR (%) and success-only OE/MTA/TS, then mean/std across seeds.
+
+    A seed with no success has no OE/MTA/TS (NaN); the across-seed mean uses the seeds that
+    have them, and is NaN (null in JSON) when none does.
+    """
+    result: dict[str, Any] = {}
+    for split in sorted({o.split for o in outcomes}):
+        per_seed = {}
+        for seed in sorted({o.seed for o in outcomes if o.split == split}):
+            trials = [o for o in outcomes if o.split == split and o.seed == seed]
+            wins = [o for o in trials if o.success]
+            entry = {"success_rate": 100.0 * len(wins) / len(trials), "trials": len(trials),
+                     "successes": len(wins)}
+            for key in METRIC_KEYS:
+                entry[key] = float(np.mean([getattr(o, key) for o in wins])) if wins else math.nan
+            per_seed[seed] = entry
+        summary = {}
+        for key in ("success_rate", *METRIC_KEYS):
+            values = np.array([e[key] for e in per_seed.values()], dtype=float)
+            values = values[~np.isnan(values)]
+            summary[key] = {"mean": float(values.mean()) if values.size else math.nan,
+                            "std": float(values.std()) if values.size else math.nan}
+        result[split] = {"per_seed": per_seed, "summary": summary}
+    return result
+
+
+def _fmt(stat: dict[str, float], digits: int) -> str:
+    if math.isnan(stat["mean"]):
+        return "n/a"
+    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+def markdown_table(method: str, aggregates: dict[str, Any]) -> str:
+    lines = ["| split | method | SR (%) ↑ | OE (rad·s) ↓ | MTA (°) ↓ | TS (m²/s⁶) ↓ |",
+             "|---|---|---|---|---|---|"]
+    for split, data in aggregates.items():
+        s = data["summary"]
+        lines.append(f"| {split} | {method} | {_fmt(s['success_rate'], 2)} | "
+                     f"{_fmt(s['orientation_error'], 2)} | {_fmt(s['max_tilt_deg'], 2)} | "
+                     f"{_fmt(s['trajectory_smoothness'], 2)} |")
+    return "\n".join(lines)
+
+
+def _load_done(path: Path) -> dict[tuple[str, int, int], EpisodeOutcome]:
+    done = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                outcome = EpisodeOutcome(**json.loads(line))
+                done[outcome.key] = outcome
+    return done
+
+
+def evaluate(settings: EvalSettings, out: Path, num_workers: int = 1,
+             videos_per_split: int = 2) -> dict[str, Any]:
+    """Run (or resume) the evaluation and write results.json, table.md and episodes.csv."""
+    from tqdm import tqdm
+
+    settings.validate()
+    out.mkdir(parents=True, exist_ok=True)
+    settings_file = out / "settings.json"
+    if settings_file.exists():
+        previous = json.loads(settings_file.read_text())
+        if previous != json.loads(json.dumps(asdict(settings))):
+            raise ValueError(f"{out} holds a run with other settings ({previous}); "
+                             "use another --out directory")
+    settings_file.write_text(json.dumps(asdict(settings), indent=2))
+    log = out / "episodes.jsonl"
+    done = _load_done(log)
+    jobs = []
+    for split in settings.splits:
+        for seed in settings.seeds:
+            for index in range(settings.num_configs):
+                if (split, seed, index) in done:
+                    continue
+                video = (str(out / "videos" / split) if seed == settings.seeds[0]
+                         and index < videos_per_split else None)
+                jobs.append(_Job(settings, split, seed, index, video))
+    if jobs:
+        with log.open("a") as sink, tqdm(total=len(jobs), desc=f"eval {settings.policy}",
+                                         unit="trial") as bar:
+            if num_workers > 1:
+                # Spawned workers: the CPU simulator allows one env per process.
+                with mp.get_context("spawn").Pool(num_workers) as pool:
+                    for outcome in pool.imap_unordered(run_trial, jobs):
+                        sink.write(json.dumps(asdict(outcome)) + "\n")
+                        sink.flush()
+                        done[outcome.key] = outcome
+                        bar.update()
+            else:
+                for job in jobs:
+                    outcome = run_trial(job)
+                    sink.write(json.dumps(asdict(outcome)) + "\n")
+                    sink.flush()
+                    done[outcome.key] = outcome
+                    bar.update()
+    wanted = [done[(s, seed, i)] for s in settings.splits for seed in settings.seeds
+              for i in range(settings.num_configs)]
+    aggregates = aggregate(wanted)
+    results = {"method": settings.policy, "settings": asdict(settings),
+               "aggregates": aggregates, "episodes": [asdict(o) for o in wanted]}
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    (out / "table.md").write_text(markdown_table(settings.policy, aggregates) + "\n")
+    with (out / "episodes.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(asdict(wanted[0])))
+        writer.writeheader()
+        writer.writerows(asdict(o) for o in wanted)
+    return results
+
+
+def merge_tables(result_files: list[Path]) -> str:
+    """One comparison table (methods as rows, splits as blocks) from several results.json."""
+    runs = [json.loads(Path(p).read_text()) for p in result_files]
+    splits = [s for s in EVAL_SPLITS if any(s in r["aggregates"] for r in runs)]
+    lines = ["| method | SR (%) ↑ | OE (rad·s) ↓ | MTA (°) ↓ | TS (m²/s⁶) ↓ |",
+             "|---|---|---|---|---|"]
+    for split in splits:
+        lines.append(f"| **{split}** | | | | |")
+        for run in runs:
+            if split not in run["aggregates"]:
+                continue
+            s = run["aggregates"][split]["summary"]
+            lines.append(f"| {run['method']} | {_fmt(s['success_rate'], 2)} | "
+                         f"{_fmt(s['orientation_error'], 2)} | {_fmt(s['max_tilt_deg'], 2)} | "
+                         f"{_fmt(s['trajectory_smoothness'], 2)} |")
+    return "\n".join(lines)

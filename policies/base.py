@@ -1,0 +1,88 @@
+"""The policy interface every FMB method implements, and the registry the tools look names up in.
+
+A policy declares the control mode its actions are in, is reset at the start of each episode
+with the env (privileged references may read the simulator; learned policies must only use
+``obs``), and maps a batched observation to either one action ``(num_envs, action_dim)`` or an
+action chunk ``(num_envs, horizon, action_dim)`` that the caller executes step by step.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+
+
+class Policy(ABC):
+    control_mode: str
+    name: str
+
+    @abstractmethod
+    def reset(self, env: Any) -> None:
+        """Start a new episode; ``env`` is the (wrapped) gym env that was just reset."""
+
+    @abstractmethod
+    def act(self, obs: Any, step: int) -> torch.Tensor:
+        """Action (num_envs, action_dim) or chunk (num_envs, horizon, action_dim)."""
+
+
+class ScriptedPolicy(Policy):
+    """The privileged waypoint reference (``policies.scripted``) behind the interface."""
+
+    control_mode = "pd_ee_pose"
+    name = "scripted"
+
+    def reset(self, env: Any) -> None:
+        from policies.scripted import ScriptedTransportPolicy
+
+        self._script = ScriptedTransportPolicy(control_dt=env.unwrapped.control_dt)
+        self._script.reset(env)
+
+    @property
+    def num_steps(self) -> int:
+        return self._script.num_steps
+
+    def act(self, obs: Any, step: int) -> torch.Tensor:
+        return self._script.act(min(step, self._script.num_steps))
+
+
+class RandomPolicy(Policy):
+    """Uniform random joint-position deltas: the floor any method must beat."""
+
+    control_mode = "pd_joint_delta_pos"
+    name = "random"
+
+    def reset(self, env: Any) -> None:
+        self._space = env.action_space
+        # Seeded from the episode so that reruns of the same trial act the same.
+        self._space.seed(int(env.unwrapped._episode_seed[0]))
+
+    def act(self, obs: Any, step: int) -> torch.Tensor:
+        action = torch.as_tensor(self._space.sample(), dtype=torch.float32)
+        return action.reshape(-1, action.shape[-1])
+
+
+POLICIES: dict[str, Callable[[], Policy]] = {
+    "scripted": ScriptedPolicy,
+    "random": RandomPolicy,
+}
+
+
+def make_policy(name_or_checkpoint: str) -> Policy:
+    """A registered policy by name, or a trained policy from a checkpoint file."""
+    if name_or_checkpoint in POLICIES:
+        return POLICIES[name_or_checkpoint]()
+    path = Path(name_or_checkpoint)
+    if path.suffix in (".pt", ".ckpt") or path.exists():
+        if not path.is_file():
+            raise FileNotFoundError(f"checkpoint {path} does not exist")
+        checkpoint = torch.load(path, map_location="cpu", weights_only=False)
+        kind = checkpoint.get("policy_type") if isinstance(checkpoint, dict) else None
+        raise ValueError(f"checkpoint {path} holds policy type {kind!r}, which no loader in this "
+                         f"version knows; trained policies (LDP, DP, hierarchical) are not "
+                         f"implemented yet. Registered policies: {', '.join(POLICIES)}")
+    raise ValueError(f"unknown policy {name_or_checkpoint!r}; registered policies: "
+                     f"{', '.join(POLICIES)}, or a checkpoint path (.pt/.ckpt)")

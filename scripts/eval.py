@@ -1,0 +1,47 @@
+"""Evaluate a policy on FMB's fixed evaluation configs (SR, OE, MTA, TS per split).
+
+    python scripts/eval.py --policy scripted --splits all --num-configs 50 --seeds 0 --out runs/eval
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tyro
+
+from fmb_tasks.evaluation import EvalSettings, evaluate, markdown_table
+from fmb_tasks.splits import EVAL_SPLITS
+
+
+@dataclass
+class Args:
+    policy: str
+    """Registered policy name (scripted, random) or a checkpoint path."""
+    out: Path = Path("runs/eval")
+    """Output directory; rerunning with the same settings resumes."""
+    splits: list[str] = field(default_factory=lambda: ["all"])
+    """in_domain ood_object ood_scene ood_object_scene, or all."""
+    num_configs: int = 50
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    num_workers: int = 1
+    """Processes (the CPU simulator holds one env per process)."""
+    obs_mode: str = "state"
+    max_steps: int = 300
+    fluid: bool = True
+    videos_per_split: int = 2
+
+
+def main(args: Args) -> None:
+    splits = tuple(EVAL_SPLITS) if args.splits == ["all"] else tuple(args.splits)
+    settings = EvalSettings(policy=args.policy, splits=splits, num_configs=args.num_configs,
+                            seeds=tuple(args.seeds), obs_mode=args.obs_mode,
+                            max_steps=args.max_steps, fluid=args.fluid)
+    results = evaluate(settings, args.out, num_workers=args.num_workers,
+                       videos_per_split=args.videos_per_split)
+    print(markdown_table(args.policy, results["aggregates"]))
+    print(f"\nwrote {args.out}/results.json, table.md, episodes.csv and videos/")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

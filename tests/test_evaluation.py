@@ -1,0 +1,109 @@
+"""The evaluation protocol: aggregation by hand, determinism, a smoke run, resume, policy lookup."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from fmb_tasks.evaluation import EpisodeOutcome, EvalSettings, aggregate, evaluate, merge_tables
+from policies.base import make_policy
+
+
+def _outcome(split, seed, index, success, oe=0.0, mta=0.0, ts=0.0):
+    return EpisodeOutcome(split=split, seed=seed, config_index=index, success=success,
+                          spill_fraction=0.0, orientation_error=oe, max_tilt_deg=mta,
+                          trajectory_smoothness=ts, steps=10)
+
+
+def test_aggregate_matches_hand_computation():
+    outcomes = [
+        # seed 0: 2 of 3 succeed; the failure's huge metrics must not count.
+        _outcome("in_domain", 0, 0, True, oe=0.2, mta=4.0, ts=100.0),
+        _outcome("in_domain", 0, 1, True, oe=0.4, mta=8.0, ts=300.0),
+        _outcome("in_domain", 0, 2, False, oe=9.0, mta=90.0, ts=1e6),
+        # seed 1: 1 of 3
+        _outcome("in_domain", 1, 0, True, oe=0.6, mta=6.0, ts=200.0),
+        _outcome("in_domain", 1, 1, False, oe=5.0, mta=50.0, ts=5e5),
+        _outcome("in_domain", 1, 2, False),
+        # a split nobody solves
+        _outcome("ood_object", 0, 0, False, oe=1.0),
+        _outcome("ood_object", 1, 0, False, oe=1.0),
+    ]
+    result = aggregate(outcomes)
+    seed0 = result["in_domain"]["per_seed"][0]
+    assert seed0["success_rate"] == pytest.approx(200 / 3)
+    assert seed0["orientation_error"] == pytest.approx(0.3)
+    assert seed0["max_tilt_deg"] == pytest.approx(6.0)
+    assert seed0["trajectory_smoothness"] == pytest.approx(200.0)
+    summary = result["in_domain"]["summary"]
+    # SR over seeds: mean(66.67, 33.33) = 50, population std 16.67.
+    assert summary["success_rate"]["mean"] == pytest.approx(50.0)
+    assert summary["success_rate"]["std"] == pytest.approx(50 / 3)
+    # OE per seed 0.3 and 0.6.
+    assert summary["orientation_error"]["mean"] == pytest.approx(0.45)
+    assert summary["orientation_error"]["std"] == pytest.approx(0.15)
+    zero = result["ood_object"]["summary"]
+    assert zero["success_rate"]["mean"] == 0.0
+    assert math.isnan(zero["orientation_error"]["mean"])
+
+
+def test_policy_lookup_errors_name_the_choices(tmp_path):
+    with pytest.raises(ValueError, match="scripted, random"):
+        make_policy("pi05")
+    with pytest.raises(FileNotFoundError):
+        make_policy(str(tmp_path / "missing.pt"))
+    import torch
+
+    torch.save({"policy_type": "ldp"}, tmp_path / "ldp.pt")
+    with pytest.raises(ValueError, match="not implemented yet"):
+        make_policy(str(tmp_path / "ldp.pt"))
+
+
+def test_bad_settings_raise():
+    with pytest.raises(ValueError, match="valid splits"):
+        EvalSettings(policy="scripted", splits=("test",)).validate()
+    with pytest.raises(ValueError, match="not on the training split"):
+        EvalSettings(policy="scripted", splits=("train",)).validate()
+    with pytest.raises(ValueError, match="1..50"):
+        EvalSettings(policy="scripted", num_configs=51).validate()
+
+
+def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
+    # Rigid task (fluid off) to keep the suite fast; the liquid has its own tests.
+    settings = EvalSettings(policy="scripted", num_configs=1, seeds=(0,), fluid=False)
+    first = evaluate(settings, tmp_path / "a", videos_per_split=0)
+    assert set(first["aggregates"]) == {"in_domain", "ood_object", "ood_scene",
+                                        "ood_object_scene"}
+    for data in first["aggregates"].values():
+        assert data["per_seed"][0]["trials"] == 1
+    episodes = first["episodes"]
+    assert all(e["steps"] == settings.max_steps for e in episodes)
+    assert sum(e["success"] for e in episodes) >= 3  # the scripted reference solves config 0s
+
+    # Same trial twice on the CPU backend: identical metrics.
+    again = evaluate(EvalSettings(policy="scripted", splits=("in_domain",), num_configs=1,
+                                  seeds=(0,), fluid=False), tmp_path / "b", videos_per_split=0)
+    assert again["episodes"][0] == episodes[0]
+
+    # Resume: a finished run recomputes nothing and gives the same results.
+    log = tmp_path / "a" / "episodes.jsonl"
+    lines_before = log.read_text().count("\n")
+    resumed = evaluate(settings, tmp_path / "a", videos_per_split=0)
+    assert log.read_text().count("\n") == lines_before
+    assert json.dumps(resumed["aggregates"]) == json.dumps(first["aggregates"])
+    with pytest.raises(ValueError, match="other settings"):
+        evaluate(EvalSettings(policy="random", num_configs=1, seeds=(0,), fluid=False),
+                 tmp_path / "a")
+
+    table = merge_tables([tmp_path / "a" / "results.json", tmp_path / "b" / "results.json"])
+    assert table.count("| scripted |") == 5 and "**ood_scene**" in table
+
+
+def test_make_table_cli_rejects_missing_files(tmp_path):
+    out = subprocess.run([sys.executable, "scripts/make_table.py", str(tmp_path / "x.json")],
+                         capture_output=True, text=True)
+    assert out.returncode != 0 and "no such results file" in out.stderr

@@ -13,6 +13,7 @@ import csv
 import json
 import math
 import multiprocessing as mp
+import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -114,9 +115,12 @@ def run_trial(job: _Job) -> EpisodeOutcome:
     if job.video_dir:
         from mani_skill.utils.wrappers.record import RecordEpisode
 
+        # A private folder per trial: RecordEpisode numbers videos from 0 in its folder, and
+        # parallel workers recording into one folder would overwrite each other.
         env = RecordEpisode(gym.make(ENV_ID, render_mode="rgb_array", **kwargs),
-                            output_dir=job.video_dir, save_trajectory=False, save_video=True,
-                            video_fps=20, max_steps_per_video=settings.max_steps)
+                            output_dir=str(Path(job.video_dir) / f".{name}"),
+                            save_trajectory=False, save_video=True, video_fps=20,
+                            max_steps_per_video=settings.max_steps)
     else:
         env = _worker_env(kwargs)
     try:
@@ -149,11 +153,13 @@ def run_trial(job: _Job) -> EpisodeOutcome:
         if job.video_dir:
             env.close()
     if job.video_dir:
-        numbered = Path(job.video_dir) / "0.mp4"
+        private = Path(job.video_dir) / f".{name}"
+        numbered = private / "0.mp4"
         if numbered.exists():
             target = Path(job.video_dir) / f"{name}.mp4"
             numbered.replace(target)
             outcome.video = str(target)
+        shutil.rmtree(private, ignore_errors=True)
     return outcome
 
 
@@ -164,7 +170,8 @@ def aggregate(outcomes: list[EpisodeOutcome]) -> dict[str, Any]:
     have them, and is NaN (null in JSON) when none does.
     """
     result: dict[str, Any] = {}
-    for split in sorted({o.split for o in outcomes}):
+    present = {o.split for o in outcomes}
+    for split in [s for s in EVAL_SPLITS if s in present]:
         per_seed = {}
         for seed in sorted({o.seed for o in outcomes if o.split == split}):
             trials = [o for o in outcomes if o.split == split and o.seed == seed]

@@ -75,7 +75,7 @@ def test_bad_settings_raise():
 def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
     # Rigid task (fluid off) to keep the suite fast; the liquid has its own tests.
     settings = EvalSettings(policy="scripted", num_configs=1, seeds=(0,), fluid=False)
-    first = evaluate(settings, tmp_path / "a", videos_per_split=0)
+    first = evaluate(settings, tmp_path / "a", videos_per_split=0, num_workers=2)
     assert set(first["aggregates"]) == {"in_domain", "ood_object", "ood_scene",
                                         "ood_object_scene"}
     for data in first["aggregates"].values():

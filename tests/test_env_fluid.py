@@ -100,6 +100,15 @@ def test_fluid_state_round_trips_through_the_env_state_dict(liquid_env):
     assert base.evaluate()["spill_fraction"].item() == spilled
     assert base.liquid.spilled_fraction()[0] == pytest.approx(spilled, abs=1e-6)
 
+    # ManiSkill's replay hands back one env's state as unbatched numpy arrays read from .h5.
+    def unbatch(tree):
+        return {k: unbatch(v) if isinstance(v, dict) else np.asarray(v)[0]
+                for k, v in tree.items()}
+
+    base.set_state_dict(saved)
+    base.set_state_dict(unbatch(spilled_state))
+    assert base.liquid.spilled_fraction()[0] == pytest.approx(spilled, abs=1e-6)
+
 
 def test_a_new_cup_reuses_the_solver_with_its_own_cavity(liquid_env):
     base = liquid_env.unwrapped

@@ -48,8 +48,11 @@ class EvalSettings:
                                  "ood_object_scene, not on the training split")
         if not 1 <= self.num_configs <= min(num_configs(s) for s in self.splits):
             raise ValueError(f"num_configs must be in 1..50, got {self.num_configs}")
-        if not self.seeds:
-            raise ValueError("need at least one seed")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"need one or more distinct seeds, got {list(self.seeds)}")
+        if self.sim_backend != "physx_cpu":
+            raise ValueError(f"sim_backend {self.sim_backend!r} is not supported by the "
+                             "evaluation tool yet; valid: 'physx_cpu'")
 
 
 @dataclass
@@ -110,6 +113,7 @@ def run_trial(job: _Job) -> EpisodeOutcome:
     policy = make_policy(settings.policy)
     name = f"{job.split}_cfg{job.config_index:02d}_seed{job.seed}"
     kwargs = dict(split=job.split, obs_mode=settings.obs_mode, control_mode=policy.control_mode,
+                  sim_backend=settings.sim_backend,
                   fluid=settings.fluid, max_episode_steps=settings.max_steps,
                   reconfiguration_freq=settings.reconfiguration_freq)
     if job.video_dir:
@@ -211,10 +215,18 @@ def markdown_table(method: str, aggregates: dict[str, Any]) -> str:
 def _load_done(path: Path) -> dict[tuple[str, int, int], EpisodeOutcome]:
     done = {}
     if path.exists():
-        for line in path.read_text().splitlines():
-            if line.strip():
+        lines = path.read_text().splitlines()
+        for number, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
                 outcome = EpisodeOutcome(**json.loads(line))
-                done[outcome.key] = outcome
+            except json.JSONDecodeError:
+                if number != len(lines) - 1:
+                    raise
+                # A run killed mid-write: drop the torn line, that trial runs again.
+                path.write_text("".join(f"{kept}\n" for kept in lines[:-1]))
+            done[outcome.key] = outcome
     return done
 
 

@@ -12,6 +12,7 @@ copying "the first" one). After the replay we copy step 0's state back from the 
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -21,17 +22,35 @@ import h5py
 import fmb_tasks  # noqa: F401  (registers the FMB environments with ManiSkill)
 
 
+def _episodes(json_path: Path) -> list[dict]:
+    return json.loads(json_path.read_text()).get("episodes", []) if json_path.exists() else []
+
+
 def _restore_first_states(source: Path, replayed: Path) -> None:
+    """Copy step 0's env state from each source episode into its replayed counterpart.
+
+    Replayed episodes are renumbered (a failed replay is skipped, workers' files are merged),
+    so episodes are paired by their reset arguments, in order, not by trajectory name.
+    """
+    unmatched = [(f"traj_{e['episode_id']}", e.get("reset_kwargs"))
+                 for e in _episodes(source.with_suffix(".json"))]
     with h5py.File(source, "r") as src, h5py.File(replayed, "r+") as dst:
-        for traj in dst:
-            if traj not in src or "env_states" not in dst[traj]:
+        for episode in _episodes(replayed.with_suffix(".json")):
+            match = next((k for k, (_, kwargs) in enumerate(unmatched)
+                          if kwargs == episode.get("reset_kwargs")), None)
+            if match is None:
                 continue
-            source_states = src[traj]["env_states"]
+            source_traj, _ = unmatched.pop(match)
+            traj = f"traj_{episode['episode_id']}"
+            if traj not in dst or "env_states" not in dst[traj] or source_traj not in src:
+                continue
+            source_states = src[source_traj]["env_states"]
             names: list[str] = []
             dst[traj]["env_states"].visit(names.append)
             for name in names:
                 node = dst[traj]["env_states"][name]
-                if isinstance(node, h5py.Dataset) and name in source_states:
+                if (isinstance(node, h5py.Dataset) and name in source_states
+                        and node.shape[1:] == source_states[name].shape[1:]):
                     node[0] = source_states[name][0]
 
 
@@ -46,7 +65,8 @@ def main(argv: list[str] | None = None) -> None:
     mp.set_start_method("spawn", force=True)
     started = time.time()
     replay_trajectory.main(args)
-    if args.use_env_states and args.save_traj:
+    # The same slip happens with --use-first-env-state, which shares that code path.
+    if (args.use_env_states or args.use_first_env_state) and args.save_traj:
         source = Path(args.traj_path)
         for replayed in source.parent.glob(f"{source.stem}.*.h5"):
             if replayed.stat().st_mtime >= started:

@@ -49,6 +49,11 @@ fi
 # half-finished earlier install (no stamp) triggers a reinstall into the same venv.
 stamp=.venv/.fmb-setup-stamp
 want="$(sha256sum pyproject.toml | cut -d' ' -f1)"
+# A venv whose creation failed half-way (e.g. no ensurepip) has a python but no pip: rebuild it.
+if [ -e .venv ] && ! .venv/bin/python -m pip --version >/dev/null 2>&1; then
+    echo "setup: .venv is broken (no working pip); recreating it"
+    rm -rf .venv
+fi
 if [ -x .venv/bin/python ] && [ "$(cat "$stamp" 2>/dev/null)" = "$want" ]; then
     echo "setup: .venv is complete"
 else

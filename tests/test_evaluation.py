@@ -70,6 +70,10 @@ def test_bad_settings_raise():
         EvalSettings(policy="scripted", splits=("train",)).validate()
     with pytest.raises(ValueError, match="1..50"):
         EvalSettings(policy="scripted", num_configs=51).validate()
+    with pytest.raises(ValueError, match="distinct seeds"):
+        EvalSettings(policy="scripted", seeds=(0, 0)).validate()
+    with pytest.raises(ValueError, match="physx_cpu"):
+        EvalSettings(policy="scripted", sim_backend="gpu").validate()
 
 
 def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
@@ -89,9 +93,11 @@ def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
                                   seeds=(0,), fluid=False), tmp_path / "b", videos_per_split=0)
     assert again["episodes"][0] == episodes[0]
 
-    # Resume: a finished run recomputes nothing and gives the same results.
+    # Resume: a finished run recomputes nothing and gives the same results; a torn last line
+    # (a run killed mid-write) only costs that trial.
     log = tmp_path / "a" / "episodes.jsonl"
     lines_before = log.read_text().count("\n")
+    log.write_text(log.read_text() + '{"split": "in_dom')
     resumed = evaluate(settings, tmp_path / "a", videos_per_split=0)
     assert log.read_text().count("\n") == lines_before
     assert json.dumps(resumed["aggregates"]) == json.dumps(first["aggregates"])

@@ -11,7 +11,7 @@ import torch
 from mani_skill.agents.robots.panda.panda_wristcam import PandaWristCam
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
-from mani_skill.utils import sapien_utils
+from mani_skill.utils import common, sapien_utils
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 from transforms3d.euler import euler2quat
@@ -168,7 +168,8 @@ class CupTransportEnv(BaseEnv):
             return raw.tolist()
         if seed is None:
             return None
-        seeds = np.atleast_1d(np.asarray(seed, dtype=np.int64))
+        # Seeds may come as CUDA tensors (ManiSkill's batched GPU replay passes them so).
+        seeds = np.atleast_1d(np.asarray(common.to_numpy(seed)).astype(np.int64))
         if seeds.size == 1 and count > 1:
             # Same derivation as BaseEnv._set_episode_rng for a single seed and many envs.
             extra = np.random.RandomState(int(seeds[0])).randint(2**31, size=(count - 1,))
@@ -220,7 +221,11 @@ class CupTransportEnv(BaseEnv):
             boxes = np.array([[*c.platform_center_xy, c.platform_height / 2, c.platform_half_size,
                                c.platform_half_size, c.platform_height / 2]
                               for c in self.episode_configs])
-            self.liquid.load(assets, self.episode_configs, boxes)
+            self.liquid.load(assets, self.episode_configs, boxes,
+                             self.scene_builder.liquid_masses)
+        # A reset to saved env states skips _initialize_episode; keep the per-episode tensors
+        # consistent with the scene that was just built in that case too.
+        self._refresh_pose_tensors()
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
         for env, config in self._pending_configs.items():
@@ -478,7 +483,7 @@ class CupTransportEnv(BaseEnv):
                 per_env = per_env.astype(np.float16)
             elif per_env.dtype == np.bool_:
                 per_env = per_env.astype(np.uint8)
-            out[key] = torch.as_tensor(np.ascontiguousarray(per_env))
+            out[key] = torch.as_tensor(np.ascontiguousarray(per_env), device=self.device)
         return out
 
     def _load_fluid_state(self, saved: dict, env_idx: torch.Tensor | None) -> None:

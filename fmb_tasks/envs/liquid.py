@@ -65,9 +65,11 @@ class CupLiquid:
         self._slosh = np.zeros((num_envs, 3))
 
     def load(self, assets: list[CupAsset], configs: list[EpisodeConfig],
-             platform_boxes: np.ndarray) -> None:
-        """New cups and platforms after a scene rebuild. ``platform_boxes``: (E, 6)."""
+             platform_boxes: np.ndarray, rigid_liquid_masses: list[float]) -> None:
+        """New cups and platforms after a scene rebuild. ``platform_boxes``: (E, 6);
+        ``rigid_liquid_masses``: the liquid mass each cup body was built to carry (kg)."""
         self.assets = assets
+        self.rigid_liquid_mass = np.asarray(rigid_liquid_masses, dtype=np.float64)[:, None]
         self.sim.set_cavities([cavity_of(a) for a in assets],
                               np.array([a.cavity_floor_z for a in assets]))
         # Spilled liquid lands on the table top (z = 0) or on the platform.
@@ -92,8 +94,9 @@ class CupLiquid:
         a liquid moving rigidly with the cup, -m (a - g). Only the remainder, the sloshing, is
         applied as an external force. The liquid's torque is not applied yet.
         """
-        mass = self.sim.liquid_mass()[:, None]
-        raw = self.sim.cup_wrench()[:, :3] + mass * (cup_acceleration - GRAVITY)
+        # The rigid body keeps the mass it was built with, spilled or not; subtract exactly what
+        # PhysX applies for it.
+        raw = self.sim.cup_wrench()[:, :3] + self.rigid_liquid_mass * (cup_acceleration - GRAVITY)
         self._slosh += dt / (SLOSH_FILTER_TAU + dt) * (raw - self._slosh)
         return self._slosh.copy()
 

@@ -108,6 +108,7 @@ class CupTransportSceneBuilder:
         self.scene = scene
         self.cup_assets: list[CupAsset] = []
         self.cup_masses: list[float] = []
+        self.liquid_masses: list[float] = []
 
     # --------------------------------------------------------------- loading (reconfigure) --
     def build(self, configs: list[EpisodeConfig]) -> None:
@@ -196,6 +197,7 @@ class CupTransportSceneBuilder:
                                f"expected {len(asset.collision_part_paths)}")
         fill = config.fill_fraction * float(asset.cavity_heights[-1])
         self.cup_masses.append(_set_cup_inertial(cup._objs[0], asset, fill))
+        self.liquid_masses.append(asset.liquid_mass(fill, LIQUID_DENSITY))
         return cup
 
     def load_lighting(self, configs: list[EpisodeConfig], shadow: bool) -> None:

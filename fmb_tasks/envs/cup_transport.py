@@ -221,8 +221,7 @@ class CupTransportEnv(BaseEnv):
             boxes = np.array([[*c.platform_center_xy, c.platform_height / 2, c.platform_half_size,
                                c.platform_half_size, c.platform_height / 2]
                               for c in self.episode_configs])
-            self.liquid.load(assets, self.episode_configs, boxes,
-                             self.scene_builder.liquid_masses)
+            self.liquid.load(assets, boxes, self.scene_builder.liquid_masses)
         # A reset to saved env states skips _initialize_episode; keep the per-episode tensors
         # consistent with the scene that was just built in that case too.
         self._refresh_pose_tensors()
@@ -234,7 +233,7 @@ class CupTransportEnv(BaseEnv):
         self._refresh_pose_tensors()
         idx = env_idx.cpu().tolist()
         with torch.device(self.device):
-            self.scene_builder.initialize(env_idx, [self.episode_configs[i] for i in idx])
+            self.scene_builder.initialize([self.episode_configs[i] for i in idx])
             noise = self._batched_episode_rng[idx].normal(
                 0, self.robot_init_qpos_noise, len(ROBOT_REST_QPOS))
             qpos = np.asarray(noise).reshape(len(idx), -1) + ROBOT_REST_QPOS
@@ -249,7 +248,8 @@ class CupTransportEnv(BaseEnv):
             # are not readable from the simulator until the next fetch.
             poses = np.array([[*self.episode_configs[i].cup_xy, 0.0,
                                *euler2quat(0, 0, self.episode_configs[i].cup_yaw)] for i in idx])
-            self.liquid.reset(poses, idx, self.liquid.fill_heights(self.episode_configs, idx))
+            self.liquid.reset(poses, idx,
+                              np.array([self.scene_builder.fill_heights[i] for i in idx]))
 
     def _refresh_pose_tensors(self) -> None:
         """Per-episode values that may change without a rebuild (cup and platform poses)."""

@@ -14,7 +14,7 @@ import numpy as np
 
 import fluid
 from fmb_tasks.assets.cups import CupAsset, build_cup_asset
-from fmb_tasks.splits import FILL_FRACTION_RANGE, EpisodeConfig, cup_instances
+from fmb_tasks.splits import FILL_FRACTION_RANGE, cup_instances
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 # Low-pass time constant for the sloshing force fed back to the cup. Unfiltered, the noise of a
@@ -64,8 +64,8 @@ class CupLiquid:
         self.num_envs = num_envs
         self._slosh = np.zeros((num_envs, 3))
 
-    def load(self, assets: list[CupAsset], configs: list[EpisodeConfig],
-             platform_boxes: np.ndarray, rigid_liquid_masses: list[float]) -> None:
+    def load(self, assets: list[CupAsset], platform_boxes: np.ndarray,
+             rigid_liquid_masses: list[float]) -> None:
         """New cups and platforms after a scene rebuild. ``platform_boxes``: (E, 6);
         ``rigid_liquid_masses``: the liquid mass each cup body was built to carry (kg)."""
         self.assets = assets
@@ -74,10 +74,6 @@ class CupLiquid:
                               np.array([a.cavity_floor_z for a in assets]))
         # Spilled liquid lands on the table top (z = 0) or on the platform.
         self.sim.set_obstacles(platform_boxes[:, None, :], floor_height=0.0)
-
-    def fill_heights(self, configs: list[EpisodeConfig], env_idx: list[int]) -> np.ndarray:
-        return np.array([configs[e].fill_fraction * float(self.assets[e].cavity_heights[-1])
-                         for e in env_idx])
 
     def reset(self, cup_poses: np.ndarray, env_idx: list[int], fills: np.ndarray) -> None:
         full = len(env_idx) == self.num_envs

@@ -109,6 +109,7 @@ class CupTransportSceneBuilder:
         self.cup_assets: list[CupAsset] = []
         self.cup_masses: list[float] = []
         self.liquid_masses: list[float] = []
+        self.fill_heights: list[float] = []  # m above each cup's inner floor
 
     # --------------------------------------------------------------- loading (reconfigure) --
     def build(self, configs: list[EpisodeConfig]) -> None:
@@ -198,6 +199,7 @@ class CupTransportSceneBuilder:
         fill = config.fill_fraction * float(asset.cavity_heights[-1])
         self.cup_masses.append(_set_cup_inertial(cup._objs[0], asset, fill))
         self.liquid_masses.append(asset.liquid_mass(fill, LIQUID_DENSITY))
+        self.fill_heights.append(fill)
         return cup
 
     def load_lighting(self, configs: list[EpisodeConfig], shadow: bool) -> None:
@@ -211,7 +213,8 @@ class CupTransportSceneBuilder:
                                                  shadow_map_size=1024, scene_idxs=[idx])
 
     # ---------------------------------------------------------- placement (episode reset) --
-    def initialize(self, env_idx: torch.Tensor, configs: list[EpisodeConfig]) -> None:
+    def initialize(self, configs: list[EpisodeConfig]) -> None:
+        """Place cup and platform for the envs being reset (one config each, in order)."""
         device = self.scene.device
         cup_p = torch.tensor([[*c.cup_xy, 0.0] for c in configs], dtype=torch.float32)
         cup_q = torch.tensor(np.array([euler2quat(0, 0, c.cup_yaw) for c in configs]),

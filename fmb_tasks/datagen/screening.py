@@ -1,0 +1,117 @@
+"""Execute a plan in the simulator with the liquid, and screen it.
+
+Two screens, as in the paper: a rule screen on the cup's tilt (more than 15 degrees at any
+control step rejects, checked online so a failing execution stops early), then a physics screen
+on the liquid: spill fraction and sloshing. Sloshing is measured as the rise of the liquid's
+free surface at the wall over its rest level, as a fraction of the freeboard (rim height minus
+rest surface height): 1 means the liquid reached the rim. The rest level is the median level
+while the cup still stands untouched before the grasp: the particles are seeded on a lattice at
+reset and settle during the first control steps, so the level at reset is not the rest level.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from transforms3d.quaternions import quat2mat
+
+from fmb_tasks.datagen.planner import Plan
+
+SETTLE_STEPS = 10  # control steps holding the last target, so the robot comes to rest
+
+
+@dataclass(frozen=True)
+class ScreenSettings:
+    max_tilt_deg: float = 15.0  # rule screen (the paper's threshold)
+    max_spill_fraction: float = 0.01  # physics screen; success itself allows 5%
+    max_slosh_ratio: float = 0.6  # physics screen; surface rise / freeboard
+    enabled: bool = True  # False: record everything (the "w/o Traj. Filter" dataset)
+
+
+@dataclass
+class Execution:
+    accepted: bool
+    stage: str  # "tilt_screen", "fluid_screen", "task" or "accepted"
+    reason: str
+    steps: int
+    success: bool
+    max_tilt_deg: float
+    spill_fraction: float
+    slosh_ratio: float
+    tcp_poses: list[list[float]] = field(default_factory=list)  # per executed step, world
+
+    def summary(self) -> dict:
+        data = asdict(self)
+        data.pop("tcp_poses")
+        return data
+
+
+def _first(value) -> float:
+    if torch.is_tensor(value):
+        return float(value.reshape(-1)[0])
+    return float(np.asarray(value).reshape(-1)[0])
+
+
+def _surface_level(env) -> float | None:
+    """98th percentile height of the in-cup particles in the cup frame (m), or None."""
+    liquid = env.unwrapped.liquid
+    if liquid is None:
+        return None
+    positions = liquid.positions()[0]
+    in_cup = liquid.sim.particle_states()[0] == 1
+    if not in_cup.any():
+        return None
+    pose = env.unwrapped.cup.pose.raw_pose[0].cpu().numpy().astype(np.float64)
+    local = (positions[in_cup] - pose[:3]) @ quat2mat(pose[3:])
+    return float(np.percentile(local[:, 2], 98))
+
+
+def execute_plan(env, plan: Plan, settings: ScreenSettings, rim_height: float) -> Execution:
+    """Run ``plan``'s pd_joint_pos actions from the current (just reset) state; ``rim_height``
+    is the rim's height in the cup frame (m)."""
+    actions = plan.actions()
+    actions = np.concatenate([actions, np.repeat(actions[-1:], SETTLE_STEPS, axis=0)])
+    untouched = range(min(5, plan.step_of("approach")), plan.step_of("approach"))
+    max_tilt, info = 0.0, {}
+    levels: list[float] = []
+    tcp_poses: list[list[float]] = []
+
+    def slosh_ratio() -> float:
+        rest = [levels[k] for k in untouched if k < len(levels) and np.isfinite(levels[k])]
+        later = [v for v in levels[untouched.stop:] if np.isfinite(v)]
+        if not rest or not later:
+            return 0.0
+        rest_level = float(np.median(rest))
+        return max(0.0, max(later) - rest_level) / max(rim_height - rest_level, 1e-3)
+
+    for step, action in enumerate(actions):
+        _, _, _, _, info = env.step(torch.as_tensor(action)[None])
+        tcp_poses.append(env.unwrapped.agent.tcp.pose.raw_pose[0].cpu().tolist())
+        tilt = _first(info["tilt_deg"])
+        max_tilt = max(max_tilt, tilt)
+        level = _surface_level(env)
+        levels.append(np.nan if level is None else level)
+        if settings.enabled and tilt > settings.max_tilt_deg:
+            return Execution(False, "tilt_screen", f"cup tilted {tilt:.1f} deg at step {step} "
+                             f"(limit {settings.max_tilt_deg:.0f})", step + 1, False, max_tilt,
+                             _first(info["spill_fraction"]), slosh_ratio(), tcp_poses)
+    spill = _first(info["spill_fraction"])
+    slosh = slosh_ratio()
+    success = bool(_first(info["success"]))
+    result = Execution(True, "accepted", "passed every screen", len(actions), success, max_tilt,
+                       spill, slosh, tcp_poses)
+    if not settings.enabled:
+        result.reason = "screens disabled"
+        return result
+    if spill > settings.max_spill_fraction:
+        result.accepted, result.stage = False, "fluid_screen"
+        result.reason = f"spilled {100 * spill:.1f}% of the liquid"
+    elif slosh > settings.max_slosh_ratio:
+        result.accepted, result.stage = False, "fluid_screen"
+        result.reason = f"sloshed to {100 * slosh:.0f}% of the freeboard"
+    elif not success:
+        result.accepted, result.stage = False, "task"
+        result.reason = "the task's success check failed (placed, upright, released, static)"
+    return result

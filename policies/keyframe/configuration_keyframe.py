@@ -3,8 +3,9 @@
 ``paper`` follows RVT-2's recipe where it carries over (224 px virtual views with 14 px
 patches, a 512-wide 8-layer multi-view transformer, two stages with the second zoomed in,
 5 deg rotation bins, translation and yaw augmentation); it optimises with AdamW, warm-up and
-cosine decay because torch has no LAMB optimiser (RVT's choice). ``cpu`` is the same code path shrunk so that a training step
-takes a fraction of a second on two CPU cores. Lengths are in metres, angles in degrees.
+cosine decay because torch has no LAMB optimiser (RVT's choice). ``cpu`` is the same code
+path shrunk so that a training step takes about a second on two CPU cores.
+Lengths are in metres, angles in degrees.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ from dataclasses import dataclass, field
 
 from fmb_tasks.envs.scene_builder import ROBOT_BASE_POSE
 from fmb_tasks.language import MAX_TOKENS, vocabulary
-
 
 # The three orthographic virtual views RVT-2 renders (see ``render.VIEWS``).
 VIEW_NAMES: tuple[str, ...] = ("top", "front", "side")

@@ -103,10 +103,12 @@ def _read_h5_obs(group: h5py.Group, steps: Sequence[int], cameras: Sequence[str]
 class StateReplayRenderer:
     """Renders rgbd observations of recorded env states (one CPU env, reused across files).
 
-    The env is built from the demo's ``env_info`` with ``obs_mode="rgbd"``; the liquid is not
-    simulated (restoring a state needs no physics) unless it is drawn into the images."""
+    The env is built from the demo's ``env_info`` with ``obs_mode`` (rgbd, or e.g.
+    "rgb+depth+position" to also get the renderer's positions); the liquid is not simulated
+    (restoring a state needs no physics) unless it is drawn into the images."""
 
-    def __init__(self) -> None:
+    def __init__(self, obs_mode: str = "rgbd") -> None:
+        self.obs_mode = obs_mode
         self._env = None
         self._key: str | None = None
 
@@ -116,7 +118,7 @@ class StateReplayRenderer:
         import fmb_tasks  # noqa: F401  (registers the env)
 
         kwargs = dict(env_info.get("env_kwargs", {}))
-        kwargs["obs_mode"] = "rgbd"
+        kwargs["obs_mode"] = self.obs_mode
         kwargs.pop("render_mode", None)
         if not kwargs.get("liquid_in_sensors", False):
             kwargs["fluid"] = False

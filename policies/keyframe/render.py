@@ -77,33 +77,30 @@ def render_views(cloud: PointCloud, center: torch.Tensor, half: torch.Tensor,
     batch, count = cloud.points.shape[:2]
     device = cloud.points.device
     norm = normalize(cloud.points, center, half)
-    keep = cloud.valid & (norm.abs() <= 1).all(-1)
-    point_ids = torch.arange(batch * count, device=device)
-    batch_ids = torch.arange(batch, device=device).repeat_interleave(count)
-    flat_norm = norm.reshape(-1, 3)
-    flat_colors = cloud.colors.reshape(-1, 3)
-    flat_keep = keep.reshape(-1)
+    keep = (cloud.valid & (norm.abs() <= 1).all(-1)).reshape(-1)
+    # Drop everything outside the box once: a zoomed-in box keeps a small part of the cloud.
+    ids = keep.nonzero()[:, 0]  # ids into the flattened (B * N) cloud
+    batch_ids = ids // count
+    points = norm.reshape(-1, 3)[ids]
+    colors = cloud.colors.reshape(-1, 3)[ids]
     images = []
     for view in views:
-        pixel = torch.clamp(project(flat_norm, view, size).floor().long(), 0, size - 1)
-        depth = view_depth(flat_norm, view)
+        pixel = torch.clamp(project(points, view, size).floor().long(), 0, size - 1)
+        depth = view_depth(points, view)
         index = (batch_ids * size + pixel[:, 1]) * size + pixel[:, 0]
-        index, depth_k, ids = index[flat_keep], depth[flat_keep], point_ids[flat_keep]
         zbuffer = torch.full((batch * size * size,), float("inf"), device=device)
-        zbuffer = zbuffer.scatter_reduce(0, index, depth_k, reduce="amin")
+        zbuffer = zbuffer.scatter_reduce(0, index, depth, reduce="amin")
         # Among the points at the minimum depth of their pixel, keep the highest id so that
         # exact ties resolve deterministically.
-        nearest = depth_k <= zbuffer[index]
+        nearest = (depth <= zbuffer[index]).nonzero()[:, 0]
         winner = torch.full((batch * size * size,), -1, dtype=torch.long, device=device)
-        winner = winner.scatter_reduce(0, index[nearest], ids[nearest], reduce="amax")
-        hit = winner >= 0
-        src = winner.clamp(min=0)
+        winner = winner.scatter_reduce(0, index[nearest], nearest, reduce="amax")
+        hit = (winner >= 0).nonzero()[:, 0]
+        src = winner[hit]
         features = torch.zeros(batch * size * size, RENDER_CHANNELS, device=device)
         features[:, 3] = 1.0  # empty pixels read as far away
-        features[hit, 0:3] = flat_colors[src[hit]]
-        features[hit, 3] = zbuffer[hit]
-        features[hit, 4:7] = flat_norm[src[hit]]
-        features[hit, 7] = 1.0
+        features[hit] = torch.cat([colors[src], zbuffer[hit, None], points[src],
+                                   torch.ones(len(hit), 1, device=device)], 1)
         images.append(features.reshape(batch, size, size, RENDER_CHANNELS).permute(0, 3, 1, 2))
     return torch.stack(images, dim=1)
 

@@ -65,7 +65,14 @@ class RandomPolicy(Policy):
         return action.reshape(-1, action.shape[-1])
 
 
+def _expert() -> Policy:
+    from policies.expert import ExpertPolicy
+
+    return ExpertPolicy()
+
+
 POLICIES: dict[str, Callable[[], Policy]] = {
+    "expert": _expert,
     "scripted": ScriptedPolicy,
     "random": RandomPolicy,
 }

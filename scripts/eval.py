@@ -17,7 +17,7 @@ from fmb_tasks.splits import EVAL_SPLITS
 @dataclass
 class Args:
     policy: str
-    """Registered policy name (scripted, random) or a checkpoint path."""
+    """Registered policy name (expert, scripted, random) or a checkpoint path."""
     out: Path = Path("runs/eval")
     """Output directory; rerunning with the same settings resumes."""
     splits: list[str] = field(default_factory=lambda: ["all"])

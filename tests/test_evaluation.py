@@ -52,7 +52,7 @@ def test_aggregate_matches_hand_computation():
 
 
 def test_policy_lookup_errors_name_the_choices(tmp_path):
-    with pytest.raises(ValueError, match="scripted, random"):
+    with pytest.raises(ValueError, match="expert, scripted, random"):
         make_policy("pi05")
     with pytest.raises(FileNotFoundError):
         make_policy(str(tmp_path / "missing.pt"))

@@ -58,7 +58,8 @@ class GeometricJudgeSettings:
     rim_margin: float = 0.012  # m below the rim: the thin lip
     max_axis_offset: float = 0.3  # closing line offset from the cup axis, x outer radius
     max_closing_tilt_deg: float = 20.0  # closing axis vs horizontal
-    open_margin: float = 0.006  # m the open fingers need around the cup
+    open_margin: float = 0.006  # m the open fingers keep around the cup, where they can
+    min_open_margin: float = 0.002  # m per side at least: a wide cup may leave less than above
     approach_distance: float = 0.08  # m of straight approach swept for collisions
 
 
@@ -114,7 +115,7 @@ class GeometricJudge:
         radial = np.linalg.norm(contacts[:, :2], axis=1)
         if np.any(radial > geometry.outer_radius(heights) + 0.004):
             return Verdict(False, 0.0, "unstable contact region: on the handle, not the body")
-        if candidate.width + 2 * s.open_margin > MAX_OPENING:
+        if candidate.width + 2 * s.min_open_margin > MAX_OPENING:
             return Verdict(False, 0.0, "infeasible approach: the cup is too wide here for the "
                                        "open gripper")
         # Transport: the closing line should pass near the axis, level, at or above the COM.

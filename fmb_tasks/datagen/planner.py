@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 
 import mplib
 import numpy as np
-from transforms3d.quaternions import mat2quat, qmult
+from transforms3d.axangles import axangle2mat
+from transforms3d.quaternions import axangle2quat, mat2quat, qmult
 
 from fmb_tasks.datagen.grasps import GraspCandidate
 from fmb_tasks.datagen.scene import SceneGeometry
@@ -172,12 +173,23 @@ class TransportPlanner:
             return None
         return result
 
-    def _ik_path(self, positions: np.ndarray, quat: np.ndarray, seed: np.ndarray,
+    def _ik_near(self, pose: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
+        """Seeded IK, then random restarts (mplib's IK) keeping the solution nearest the seed."""
+        solved = self._ik_seeded(pose, seed)
+        if solved is not None:
+            return solved
+        status, solutions = self.planner.IK(self._to_base(pose), np.asarray(seed, np.float64),
+                                            n_init_qpos=8)
+        if status != "Success" or not solutions:
+            return None
+        return min(solutions, key=lambda q: np.abs(q[:ARM_DOF] - seed[:ARM_DOF]).max())
+
+    def _ik_path(self, positions: np.ndarray, quats: np.ndarray, seed: np.ndarray,
                  what: str, check_collision: bool) -> np.ndarray:
         path = []
         q = np.asarray(seed, dtype=np.float64)
-        for position in positions:
-            solved = self._ik_seeded(np.concatenate([position, quat]), q)
+        for position, quat in zip(positions, quats):
+            solved = self._ik_near(np.concatenate([position, quat]), q)
             if solved is None:
                 raise PlanningError(f"IK: no continuous solution along the {what}")
             if np.abs(solved[:ARM_DOF] - q[:ARM_DOF]).max() > 0.25:
@@ -234,12 +246,16 @@ class TransportPlanner:
         return time_parametrize(arc_length(waypoints), waypoints, limits, self.control_dt)
 
     def _timed_cartesian(self, control_points: np.ndarray, quat: np.ndarray, seed: np.ndarray,
-                         limits: TimingLimits, what: str, check_collision: bool
-                         ) -> tuple[TimedPath, np.ndarray]:
+                         limits: TimingLimits, what: str, check_collision: bool,
+                         yaw: float = 0.0) -> tuple[TimedPath, np.ndarray]:
+        """IK and time scaling along a Cartesian curve; the hand turns by ``yaw`` about the
+        world vertical in proportion to arc length (a held cup stays upright)."""
         curve = CartesianPath(control_points)
         s = np.linspace(0.0, curve.length, max(3, int(np.ceil(curve.length /
                                                                self.settings.ik_spacing)) + 1))
-        q = self._ik_path(curve(s), quat, seed, what, check_collision)
+        quats = np.array([qmult(axangle2quat([0, 0, 1], yaw * f), quat)
+                          for f in s / curve.length])
+        q = self._ik_path(curve(s), quats, seed, what, check_collision)
         motion = time_parametrize(s, q[:, :ARM_DOF], limits, self.control_dt, cartesian=curve)
         return motion, q[-1]
 
@@ -262,7 +278,7 @@ class TransportPlanner:
                 pre_q = np.concatenate([reach[-1], start[ARM_DOF:]])
                 self.planner.update_point_cloud(self._obstacles(geometry, with_cup=False),
                                                 radius=0.005)
-                line = np.linspace(pre_pose[:3], grasp.position, 4)
+                line = np.linspace(pre_pose[:3], grasp.position, 4)  # a straight line
                 approach, grasp_q = self._timed_cartesian(
                     line, quat, pre_q, s.free_limits, "approach to the grasp",
                     check_collision=True)
@@ -293,44 +309,63 @@ class TransportPlanner:
     def _plan_transport(self, grasp: GraspCandidate, geometry: SceneGeometry, quat: np.ndarray,
                         grasp_q: np.ndarray, place_xy: np.ndarray,
                         segments: list[Segment]) -> Plan:
+        """Transport with the hand's yaw unchanged, else turned by +-30 or +-60 degrees on the
+        way (the wrist may run out of range on a long carry with a fixed orientation)."""
+        errors = []
+        for yaw in np.deg2rad([0.0, 30.0, -30.0, 60.0, -60.0]):
+            try:
+                return self._plan_transport_yaw(grasp, geometry, quat, grasp_q, place_xy,
+                                                segments, float(yaw))
+            except PlanningError as error:
+                errors.append(error)
+                if not str(error).startswith("IK"):
+                    break
+        raise errors[0]
+
+    def _plan_transport_yaw(self, grasp: GraspCandidate, geometry: SceneGeometry,
+                            quat: np.ndarray, grasp_q: np.ndarray, place_xy: np.ndarray,
+                            segments: list[Segment], yaw: float) -> Plan:
         s = self.settings
+        turn = axangle2mat([0, 0, 1], yaw)
         offset = grasp.position - geometry.cup_position  # TCP relative to the cup's bottom
         place_bottom = np.array([*place_xy, geometry.platform_height + 0.002])
-        place = place_bottom + offset
+        place = place_bottom + turn @ offset
         carry_z = geometry.platform_height + s.carry_clearance + offset[2]
         lifted = np.array([*grasp.position[:2], max(carry_z, grasp.position[2] + 0.05)])
         above = np.array([*place[:2], lifted[2]])
         start = grasp.position
         control = np.array([start, start + [0, 0, 0.4 * (lifted[2] - start[2])], lifted, above,
                             place + [0, 0, 0.4 * (above[2] - place[2])], place])
-        self._check_cup_clearance(CartesianPath(control), offset, geometry)
+        self._check_cup_clearance(CartesianPath(control), offset, geometry, yaw)
         close = hold(grasp_q[:ARM_DOF], s.close_time, self.control_dt)
         carry, place_q = self._timed_cartesian(control, quat, grasp_q, s.carry_limits,
-                                               "transport", check_collision=False)
+                                               "transport", check_collision=False, yaw=yaw)
         release = hold(place_q[:ARM_DOF], s.release_time, self.control_dt)
-        approach_dir = grasp.rotation[:, 2]
+        place_quat = qmult(axangle2quat([0, 0, 1], yaw), quat)
+        approach_dir = turn @ grasp.rotation[:, 2]
         back = place - s.retreat_distance * approach_dir
         retreat_ctrl = np.array([place, place - 0.5 * s.retreat_distance * approach_dir, back,
                                  back + [0, 0, s.retreat_lift]])
-        retreat, _ = self._timed_cartesian(retreat_ctrl, quat, place_q, s.free_limits,
+        retreat, _ = self._timed_cartesian(retreat_ctrl, place_quat, place_q, s.free_limits,
                                            "retreat", check_collision=False)
         plan = Plan(segments=[*segments, Segment("close", close, GRIPPER_CLOSED),
                               Segment("transport", carry, GRIPPER_CLOSED),
                               Segment("release", release, GRIPPER_OPEN),
                               Segment("retreat", retreat, GRIPPER_OPEN)],
                     grasp_pose=np.concatenate([grasp.position, quat]),
-                    place_pose=np.concatenate([place, quat]), place_xy=np.asarray(place_xy),
-                    carry_peak=carry.peak)
+                    place_pose=np.concatenate([place, place_quat]),
+                    place_xy=np.asarray(place_xy), carry_peak=carry.peak)
         if plan.num_steps > s.max_steps:
             raise PlanningError(f"too slow: the plan takes {plan.num_steps} control steps, more "
                                 f"than {s.max_steps}")
         return plan
 
     def _check_cup_clearance(self, curve: CartesianPath, offset: np.ndarray,
-                             geometry: SceneGeometry) -> None:
+                             geometry: SceneGeometry, yaw: float = 0.0) -> None:
         """The carried cup's footprint must not cut through the platform's top edge."""
         s = np.linspace(0, curve.length, 200)
-        bottoms = curve(s) - offset
+        turns = [axangle2mat([0, 0, 1], yaw * f) for f in s / curve.length]
+        bottoms = curve(s) - np.array([t @ offset for t in turns])
         half = geometry.platform_half_size
         d = np.maximum(np.abs(bottoms[:, :2] - geometry.platform_center) - half, 0.0)
         over_platform = np.linalg.norm(d, axis=1) < geometry.max_radius + 0.005

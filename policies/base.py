@@ -71,18 +71,20 @@ POLICIES: dict[str, Callable[[], Policy]] = {
 }
 
 
-def make_policy(name_or_checkpoint: str) -> Policy:
-    """A registered policy by name, or a trained policy from a checkpoint file."""
+def make_policy(name_or_checkpoint: str, **kwargs: Any) -> Policy:
+    """A registered policy by name, or a trained policy from a checkpoint file.
+
+    Checkpoints of ``policy_type`` "ldp" or "dp" load as :class:`policies.chunk_policy.
+    ChunkPolicy`; ``kwargs`` go to its loader (``goal_provider``, execution overrides).
+    """
     if name_or_checkpoint in POLICIES:
         return POLICIES[name_or_checkpoint]()
     path = Path(name_or_checkpoint)
     if path.suffix in (".pt", ".ckpt") or path.exists():
         if not path.is_file():
             raise FileNotFoundError(f"checkpoint {path} does not exist")
-        checkpoint = torch.load(path, map_location="cpu", weights_only=False)
-        kind = checkpoint.get("policy_type") if isinstance(checkpoint, dict) else None
-        raise ValueError(f"checkpoint {path} holds policy type {kind!r}, which no loader in this "
-                         f"version knows; trained policies (LDP, DP, hierarchical) are not "
-                         f"implemented yet. Registered policies: {', '.join(POLICIES)}")
+        from policies.chunk_policy import load_chunk_policy
+
+        return load_chunk_policy(path, **kwargs)
     raise ValueError(f"unknown policy {name_or_checkpoint!r}; registered policies: "
-                     f"{', '.join(POLICIES)}, or a checkpoint path (.pt/.ckpt)")
+                     f"{', '.join(POLICIES)}, or a checkpoint path (.pt/.ckpt) of an LDP or DP")

@@ -58,8 +58,11 @@ def test_policy_lookup_errors_name_the_choices(tmp_path):
         make_policy(str(tmp_path / "missing.pt"))
     import torch
 
+    torch.save({"policy_type": "hierarchical"}, tmp_path / "hier.pt")
+    with pytest.raises(ValueError, match="'vae', 'ldp', 'dp'"):
+        make_policy(str(tmp_path / "hier.pt"))
     torch.save({"policy_type": "ldp"}, tmp_path / "ldp.pt")
-    with pytest.raises(ValueError, match="not implemented yet"):
+    with pytest.raises(ValueError, match="incomplete"):
         make_policy(str(tmp_path / "ldp.pt"))
 
 

@@ -1,0 +1,107 @@
+"""The 10-D end-effector action representation and its conversion to ``pd_ee_pose`` actions.
+
+One action step is ``[x, y, z, r1 (3), r2 (3), w]``: the world-frame TCP target position (m),
+the first two columns of the target rotation matrix (the continuous "6D" rotation of Zhou et
+al.), and the commanded gripper width ``w`` (m). Actions come from the recorded TCP trajectory,
+not from the recorded commands, so demos recorded in any control mode give the same targets
+and the policy acts in absolute end-effector pose control.
+
+Poses follow SAPIEN: position + wxyz quaternion. The Panda's ``pd_ee_pose`` controller
+(mani-skill 3.0.1, ``normalize_action=False``) takes ``[p (3), euler (3), gripper (1)]`` with
+``p`` in the robot root frame and the euler angles intrinsic "XYZ" (transforms3d ``rxyz``) of
+the root-frame rotation; the gripper command is normalized to [-1, 1] (closed .. open).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from mani_skill.utils.geometry.rotation_conversions import (
+    euler_angles_to_matrix,
+    matrix_to_euler_angles,
+    quaternion_to_matrix,
+)
+
+ACTION_DIM = 10
+POS = slice(0, 3)
+ROT = slice(3, 9)
+GRIP = 9
+# Nominal opening of the Panda hand (two fingers x 0.04 m). The width is linear in the
+# normalized gripper command: -1 (close) -> 0 m, +1 (open) -> 0.08 m.
+GRIPPER_OPEN_WIDTH = 0.08
+
+
+def matrix_to_rot6d(matrix: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) -> (..., 6): the first two columns, column by column."""
+    return torch.cat([matrix[..., :, 0], matrix[..., :, 1]], dim=-1)
+
+
+def rot6d_to_matrix(rot6d: torch.Tensor) -> torch.Tensor:
+    """(..., 6) -> (..., 3, 3) by Gram-Schmidt, so any (e.g. averaged or predicted) pair of
+    non-parallel vectors maps to a proper rotation."""
+    a1, a2 = rot6d[..., :3], rot6d[..., 3:6]
+    b1 = F.normalize(a1, dim=-1)
+    b2 = F.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)
+    b3 = torch.cross(b1, b2, dim=-1)
+    return torch.stack([b1, b2, b3], dim=-1)
+
+
+def orthonormalize_rot6d(rot6d: torch.Tensor) -> torch.Tensor:
+    return matrix_to_rot6d(rot6d_to_matrix(rot6d))
+
+
+def gripper_command_to_width(command: torch.Tensor) -> torch.Tensor:
+    return (command.clamp(-1.0, 1.0) + 1.0) * 0.5 * GRIPPER_OPEN_WIDTH
+
+
+def gripper_width_to_command(width: torch.Tensor) -> torch.Tensor:
+    return (2.0 * width / GRIPPER_OPEN_WIDTH - 1.0).clamp(-1.0, 1.0)
+
+
+def pose_to_9d(pose: torch.Tensor) -> torch.Tensor:
+    """(..., 7) SAPIEN pose (p, wxyz) -> (..., 9) position + 6D rotation."""
+    return torch.cat([pose[..., :3], matrix_to_rot6d(quaternion_to_matrix(pose[..., 3:7]))], -1)
+
+
+def tcp_to_actions(tcp_pose: torch.Tensor, gripper_command: torch.Tensor) -> torch.Tensor:
+    """World TCP poses (..., 7) and normalized gripper commands (...,) -> 10-D actions."""
+    return torch.cat([pose_to_9d(tcp_pose), gripper_command_to_width(gripper_command)[..., None]],
+                     dim=-1)
+
+
+def actions_to_pd_ee_pose(actions: torch.Tensor, root_pose: torch.Tensor) -> torch.Tensor:
+    """10-D world-frame actions (..., 10) -> ``pd_ee_pose`` actions (..., 7).
+
+    ``root_pose`` (..., 7) is the robot root's world pose (``agent.robot.pose.raw_pose``); the
+    controller wants the target in that frame. The rotation is re-orthonormalized first.
+    """
+    actions = actions.float()
+    root_pose = root_pose.float().to(actions.device)
+    while root_pose.ndim < actions.ndim:
+        root_pose = root_pose.unsqueeze(-2)
+    root_rot = quaternion_to_matrix(root_pose[..., 3:7])  # world <- root
+    root_inv = root_rot.transpose(-1, -2)
+    pos = (root_inv @ (actions[..., POS] - root_pose[..., :3]).unsqueeze(-1)).squeeze(-1)
+    rot = root_inv @ rot6d_to_matrix(actions[..., ROT])
+    euler = matrix_to_euler_angles(rot, "XYZ")
+    grip = gripper_width_to_command(actions[..., GRIP])
+    return torch.cat([pos, euler, grip[..., None]], dim=-1)
+
+
+def pd_ee_pose_to_actions(ee_actions: torch.Tensor, root_pose: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`actions_to_pd_ee_pose` (for recorded ``pd_ee_pose`` commands)."""
+    root_pose = root_pose.float().to(ee_actions.device)
+    while root_pose.ndim < ee_actions.ndim:
+        root_pose = root_pose.unsqueeze(-2)
+    root_rot = quaternion_to_matrix(root_pose[..., 3:7])
+    pos = (root_rot @ ee_actions[..., :3].unsqueeze(-1)).squeeze(-1) + root_pose[..., :3]
+    rot = root_rot @ euler_angles_to_matrix(ee_actions[..., 3:6], "XYZ")
+    return torch.cat([pos, matrix_to_rot6d(rot), gripper_command_to_width(ee_actions[..., 6:7])],
+                     dim=-1)
+
+
+def rotation_angle_deg(rot6d_a: torch.Tensor, rot6d_b: torch.Tensor) -> torch.Tensor:
+    """Geodesic angle (deg) between the rotations of two 6D representations."""
+    rel = rot6d_to_matrix(rot6d_a).transpose(-1, -2) @ rot6d_to_matrix(rot6d_b)
+    cos = ((rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) * 0.5).clamp(-1.0, 1.0)
+    return torch.rad2deg(torch.arccos(cos))

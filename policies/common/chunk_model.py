@@ -1,0 +1,75 @@
+"""The part LDP and DP share: observation conditioning, a FiLM 1D U-Net noise predictor and
+DDPM training / DDIM sampling of a (L, D) target. Subclasses say what the target is."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from policies.common.config import DiffusionConfig
+from policies.common.dataset import Episode, action_chunks
+from policies.common.diffusion import NoiseScheduler
+from policies.common.obs_encoder import ObsConfig, ObsEncoder
+from policies.common.unet1d import ConditionalUnet1D
+
+
+class ChunkDiffusionModel(nn.Module):
+    policy_type = ""
+
+    def __init__(self, obs_cfg: ObsConfig, diff_cfg: DiffusionConfig, target_len: int,
+                 target_dim: int, horizon: int, action_offset: int,
+                 clip_sample: float | None) -> None:
+        super().__init__()
+        self.obs_cfg, self.diff_cfg = obs_cfg, diff_cfg
+        self.target_shape = (target_len, target_dim)
+        self.horizon, self.action_offset = horizon, action_offset
+        self.obs_encoder = ObsEncoder(obs_cfg)
+        self.unet = ConditionalUnet1D(target_dim, self.obs_encoder.out_dim, diff_cfg.down_dims,
+                                      diff_cfg.step_embed_dim, diff_cfg.kernel_size,
+                                      diff_cfg.n_groups)
+        self.scheduler = NoiseScheduler(diff_cfg.num_train_steps, clip_sample)
+        self.scheduler.ddim_timesteps(diff_cfg.num_inference_steps)  # validates the count
+
+    # -- what is diffused ---------------------------------------------------------------
+    def encode_target(self, actions: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def decode_target(self, x: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def fit_target_stats(self, chunks: torch.Tensor) -> None:
+        raise NotImplementedError
+
+    # -- shared -------------------------------------------------------------------------
+    def fit(self, episodes: list[Episode]) -> None:
+        """Normalization statistics from the training demos (before training)."""
+        self.obs_encoder.fit(torch.cat([e.proprio for e in episodes]),
+                             torch.cat([e.goal for e in episodes]))
+        self.fit_target_stats(action_chunks(episodes, self.horizon))
+
+    def _eps(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        return self.unet(x, t, cond)
+
+    def compute_loss(self, batch: dict[str, torch.Tensor],
+                     generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        with torch.no_grad():
+            x0 = self.encode_target(batch["actions"])
+        cond = self.obs_encoder(batch)
+        noise = torch.randn(x0.shape, generator=generator, device=x0.device)
+        t = torch.randint(0, self.scheduler.num_train_steps, (x0.shape[0],),
+                          generator=generator, device=x0.device)
+        pred = self.unet(self.scheduler.add_noise(x0, noise, t), t, cond)
+        loss = F.mse_loss(pred, noise)
+        return {"loss": loss}
+
+    @torch.no_grad()
+    def predict_chunk(self, batch: dict[str, torch.Tensor],
+                      generator: torch.Generator | None = None,
+                      num_inference_steps: int | None = None) -> torch.Tensor:
+        """(B, horizon, 10) physical actions (rotation not yet re-orthonormalized)."""
+        cond = self.obs_encoder(batch)
+        steps = num_inference_steps or self.diff_cfg.num_inference_steps
+        x = self.scheduler.ddim_sample(self._eps, (cond.shape[0], *self.target_shape), cond,
+                                       steps, generator=generator, device=cond.device)
+        return self.decode_target(x)

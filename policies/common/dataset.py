@@ -1,0 +1,187 @@
+"""Read ManiSkill RecordEpisode demos (.h5 + .json) into training samples.
+
+Each episode must be recorded with dict observations (``-o rgbd`` or ``state_dict``: the TCP
+pose is read from ``obs/extra/tcp_pose``) and carry the demo generator's keyframes in its JSON
+entry (``episodes[i]["fmb"]["keyframes"]``, a "grasp" and a "place" entry with the control
+step and the world TCP pose). Per control step ``t`` (observation ``t`` is the one the action
+of step ``t`` is chosen from):
+
+- action ``a_t``: the TCP pose ``action_offset`` steps later (the pose the controller is to
+  reach) in the 10-D representation, with the recorded gripper command as a width;
+- proprio ``s_t``: the current TCP pose (10-D, with the measured finger opening) and qpos (9);
+- goal ``g_t``: the grasp keyframe pose while ``t < grasp step``, then the place pose (9-D).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from policies.common.action_repr import pose_to_9d, tcp_to_actions
+from policies.common.vision import preprocess_images
+
+PROPRIO_DIM = 19
+GOAL_DIM = 9
+KEYFRAMES = ("grasp", "place")
+
+
+@dataclass
+class Episode:
+    name: str
+    actions: torch.Tensor  # (T, 10)
+    proprio: torch.Tensor  # (T + 1, 19)
+    goal: torch.Tensor  # (T + 1, 9)
+    split: str = ""
+    images: dict[str, torch.Tensor] = field(default_factory=dict)  # (T + 1, C, S, S) float16
+
+    @property
+    def length(self) -> int:
+        return int(self.actions.shape[0])
+
+
+def proprio_from_obs(tcp_pose: torch.Tensor, qpos: torch.Tensor) -> torch.Tensor:
+    """(..., 7) TCP pose and (..., 9) Panda qpos -> (..., 19) proprioceptive state."""
+    width = qpos[..., 7:9].sum(-1, keepdim=True)
+    return torch.cat([pose_to_9d(tcp_pose), width, qpos], dim=-1).float()
+
+
+def _keyframes(meta: dict, source: str) -> dict[str, dict]:
+    fmb = meta.get("fmb")
+    if not isinstance(fmb, dict) or "keyframes" not in fmb:
+        raise ValueError(f"{source}: episode {meta.get('episode_id')} has no 'fmb' keyframes; "
+                         f"low-level training needs demos from the FMB demo generator (each "
+                         f"episode's JSON entry needs fmb.keyframes with {list(KEYFRAMES)})")
+    found = {k["name"]: k for k in fmb["keyframes"]}
+    missing = [k for k in KEYFRAMES if k not in found]
+    if missing:
+        raise ValueError(f"{source}: episode {meta.get('episode_id')} lacks keyframes "
+                         f"{missing}; valid keyframe names: {list(KEYFRAMES)}")
+    return found
+
+
+def demo_files(paths: list[Path] | Path) -> list[Path]:
+    paths = [paths] if isinstance(paths, str | Path) else list(paths)
+    files: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            files += sorted(p.glob("*.h5"))
+        elif p.suffix == ".h5" and p.is_file():
+            files.append(p)
+        else:
+            raise FileNotFoundError(f"{p} is neither a demo .h5 file nor a folder of them")
+    if not files:
+        raise FileNotFoundError(f"no .h5 demo files in {paths}")
+    return files
+
+
+def load_episodes(paths: list[Path] | Path, action_offset: int = 1, cameras: tuple[str, ...] = (),
+                  image_size: int = 128, use_depth: bool = True,
+                  splits: tuple[str, ...] | None = None) -> list[Episode]:
+    """All episodes of the given files/folders; images only for the named ``cameras``."""
+    if action_offset < 1:
+        raise ValueError(f"action_offset must be >= 1 (a target ahead of the current pose), "
+                         f"got {action_offset}")
+    episodes = []
+    for path in demo_files(paths):
+        meta_path = path.with_suffix(".json")
+        if not meta_path.is_file():
+            raise FileNotFoundError(f"{path} has no episode metadata {meta_path}")
+        meta = json.loads(meta_path.read_text())
+        with h5py.File(path, "r") as f:
+            for info in meta["episodes"]:
+                split = info.get("fmb", {}).get("split", "")
+                if splits is not None and split not in splits:
+                    continue
+                key = f"traj_{info['episode_id']}"
+                episodes.append(_read_episode(f[key], info, f"{path}:{key}", action_offset,
+                                              cameras, image_size, use_depth, split))
+    if not episodes:
+        raise ValueError(f"no episodes (splits={splits}) in {paths}")
+    return episodes
+
+
+def _read_episode(group: h5py.Group, info: dict, name: str, action_offset: int,
+                  cameras: tuple[str, ...], image_size: int, use_depth: bool,
+                  split: str) -> Episode:
+    keyframes = _keyframes(info, name)
+    obs = group.get("obs")
+    if not isinstance(obs, h5py.Group) or "extra" not in obs or "tcp_pose" not in obs["extra"]:
+        raise ValueError(f"{name} has no obs/extra/tcp_pose: record or replay the demos with "
+                         f"dict observations (python -m fmb_tasks.replay -o rgbd ...)")
+    tcp = torch.as_tensor(obs["extra"]["tcp_pose"][:], dtype=torch.float32)  # (T+1, 7)
+    qpos = torch.as_tensor(obs["agent"]["qpos"][:], dtype=torch.float32)
+    commands = torch.as_tensor(group["actions"][:, -1], dtype=torch.float32)  # gripper last
+    steps = commands.shape[0]
+    target_index = torch.clamp(torch.arange(steps) + action_offset, max=steps)
+    actions = tcp_to_actions(tcp[target_index], commands)
+    grasp_step = int(keyframes["grasp"]["step"])
+    poses = {k: pose_to_9d(torch.tensor(keyframes[k]["tcp_pose"], dtype=torch.float32))
+             for k in KEYFRAMES}
+    before = (torch.arange(steps + 1) < grasp_step)[:, None]
+    goal = torch.where(before, poses["grasp"], poses["place"])
+    images = {}
+    for cam in cameras:
+        if cam not in obs.get("sensor_data", {}):
+            raise ValueError(f"{name} has no images of camera {cam!r}; record with -o rgbd")
+        data = obs["sensor_data"][cam]
+        rgb = torch.as_tensor(data["rgb"][:])
+        depth = torch.as_tensor(data["depth"][:].astype(np.float32)) if use_depth else None
+        images[cam] = preprocess_images(rgb, depth, image_size).half()
+    return Episode(name=name, actions=actions, proprio=proprio_from_obs(tcp, qpos), goal=goal,
+                   split=split, images=images)
+
+
+def action_chunks(episodes: list[Episode], horizon: int) -> torch.Tensor:
+    """Every chunk ``a_t .. a_{t+H-1}`` (N, H, 10), padded past the end with the last action
+    (the robot holds its final pose)."""
+    chunks = []
+    for ep in episodes:
+        idx = torch.clamp(torch.arange(ep.length)[:, None] + torch.arange(horizon)[None],
+                          max=ep.length - 1)
+        chunks.append(ep.actions[idx])
+    return torch.cat(chunks)
+
+
+def split_episodes(episodes: list[Episode], val_fraction: float,
+                   seed: int) -> tuple[list[Episode], list[Episode]]:
+    """Held-out episodes (whole demos, not chunks: neighbouring chunks overlap)."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    order = np.random.default_rng(seed).permutation(len(episodes))
+    n_val = int(round(val_fraction * len(episodes)))
+    if val_fraction > 0 and len(episodes) > 1:
+        n_val = max(1, n_val)
+    val = [episodes[i] for i in order[:n_val]]
+    train = [episodes[i] for i in order[n_val:]]
+    return train, val
+
+
+class ChunkDataset(Dataset):
+    """Per control step: image history, proprio history, goal and the action chunk ahead."""
+
+    def __init__(self, episodes: list[Episode], horizon: int, n_obs_steps: int,
+                 proprio_history: int) -> None:
+        self.episodes = episodes
+        self.horizon, self.n_obs_steps, self.proprio_history = horizon, n_obs_steps, proprio_history
+        self.index = [(e, t) for e, ep in enumerate(episodes) for t in range(ep.length)]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        e, t = self.index[i]
+        ep = self.episodes[e]
+        # Histories before the first step repeat the first observation, as at run time.
+        img_idx = torch.clamp(torch.arange(t - self.n_obs_steps + 1, t + 1), min=0)
+        prop_idx = torch.clamp(torch.arange(t - self.proprio_history + 1, t + 1), min=0)
+        act_idx = torch.clamp(torch.arange(t, t + self.horizon), max=ep.length - 1)
+        item = {"proprio": ep.proprio[prop_idx], "goal": ep.goal[t], "actions": ep.actions[act_idx]}
+        for cam, frames in ep.images.items():
+            item[f"image.{cam}"] = frames[img_idx].float()
+        return item

@@ -1,0 +1,66 @@
+"""Where the low-level policy's goal end-effector pose comes from.
+
+The low-level policy is conditioned on a goal TCP pose (world frame, SAPIEN p + wxyz): the
+grasp pose until the grasp, then the place pose. In the full system a learned keyframe policy
+supplies it; for the standalone low-level evaluation :class:`OracleGoalProvider` reads it from
+the simulator. **The oracle is privileged** (it sees the cup and platform poses); results with
+it measure the low-level controller alone, not the whole system.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from transforms3d.euler import euler2quat
+
+
+class GoalProvider(Protocol):
+    def reset(self, env: Any) -> None:
+        """Start of an episode (the env is already reset)."""
+
+    def __call__(self, obs: Any, step: int, grasp_commanded: torch.Tensor) -> torch.Tensor:
+        """(num_envs, 7) world goal pose for this step. ``grasp_commanded`` (num_envs,) bool
+        says whether the policy has already commanded the gripper closed (the training
+        labels switch from the grasp to the place goal at that step)."""
+
+
+class OracleGoalProvider:
+    """Privileged grasp/place poses, from the scripted reference's geometry (side grasp at 55%
+    of the cup height, place above the platform centre)."""
+
+    def reset(self, env: Any) -> None:
+        from policies.scripted import ScriptedTransportPolicy
+
+        base = env.unwrapped
+        if base.num_envs != 1:
+            raise ValueError(f"the oracle goal supports one env (CPU backend), got "
+                             f"{base.num_envs}")
+        script = ScriptedTransportPolicy(control_dt=base.control_dt)
+        script.reset(env)
+        # The script's segments: hover, pre-grasp, grasp, close, lift, carry, lower, open, ...
+        quat = np.array(euler2quat(*script.euler_xyz, axes="rxyz"))
+        grasp, place = script.segments[2].target, script.segments[6].target
+        self.poses = torch.tensor(np.stack([np.concatenate([grasp, quat]),
+                                            np.concatenate([place, quat])]), dtype=torch.float32)
+
+    def __call__(self, obs: Any, step: int, grasp_commanded: torch.Tensor) -> torch.Tensor:
+        return torch.where(grasp_commanded.reshape(-1, 1).cpu(), self.poses[1], self.poses[0])
+
+
+class FixedGoalProvider:
+    """A given (num_envs, 2, 7) pair of grasp and place poses (tests, external planners)."""
+
+    def __init__(self, poses: torch.Tensor) -> None:
+        self.poses = torch.as_tensor(poses, dtype=torch.float32)
+
+    def reset(self, env: Any) -> None:
+        pass
+
+    def __call__(self, obs: Any, step: int, grasp_commanded: torch.Tensor) -> torch.Tensor:
+        return torch.where(grasp_commanded.reshape(-1, 1).cpu(), self.poses[:, 1],
+                           self.poses[:, 0])
+
+
+GOAL_PROVIDERS = {"oracle": OracleGoalProvider}

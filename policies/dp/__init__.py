@@ -1,0 +1,1 @@
+"""Diffusion Policy baseline: the same conditioning and U-Net, diffusing raw 32x10 chunks."""

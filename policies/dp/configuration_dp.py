@@ -1,0 +1,37 @@
+"""Configuration of the raw-action Diffusion Policy baseline; ``DP_PRESETS`` holds the named
+ones, matching the LDP presets except for what is diffused."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from policies.common.config import DiffusionConfig, ExecutionConfig, PolicyTrainConfig
+from policies.common.obs_encoder import ObsConfig
+
+
+@dataclass
+class DPConfig:
+    horizon: int = 32
+    action_offset: int = 3  # as the VAE's: action t = TCP pose of step t + offset
+    clip_sample: float | None = 1.0  # normalized actions live in [-1, 1]
+    obs: ObsConfig = field(default_factory=ObsConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    execution: ExecutionConfig = field(default_factory=ExecutionConfig)
+    train: PolicyTrainConfig = field(default_factory=PolicyTrainConfig)
+
+
+DP_PRESETS: dict[str, DPConfig] = {
+    "paper": DPConfig(),
+    "cpu": DPConfig(
+        obs=ObsConfig(image_size=64, n_obs_steps=4, vision_width=16, vision_feature_dim=64,
+                      num_keypoints=16),
+        diffusion=DiffusionConfig(num_inference_steps=10, down_dims=(64, 128, 256),
+                                  step_embed_dim=64),
+        train=PolicyTrainConfig(epochs=30, warmup_steps=100, lr=3e-4)),
+}
+
+
+def dp_preset(name: str, **overrides) -> DPConfig:
+    if name not in DP_PRESETS:
+        raise ValueError(f"unknown DP preset {name!r}; valid: {list(DP_PRESETS)}")
+    return replace(DP_PRESETS[name], **overrides)

@@ -1,0 +1,1 @@
+"""Latent Diffusion Policy: diffusion over the action autoencoder's 8x8 latents."""

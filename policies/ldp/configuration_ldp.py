@@ -1,0 +1,39 @@
+"""Configuration of the Latent Diffusion Policy; ``LDP_PRESETS`` holds the named ones."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from policies.common.config import DiffusionConfig, ExecutionConfig, PolicyTrainConfig
+from policies.common.obs_encoder import ObsConfig
+
+
+@dataclass
+class LDPConfig:
+    obs: ObsConfig = field(default_factory=ObsConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    execution: ExecutionConfig = field(default_factory=ExecutionConfig)
+    train: PolicyTrainConfig = field(default_factory=PolicyTrainConfig)
+    # The VAE (its config, weights and action normalizer) comes from its checkpoint; the
+    # chunk horizon and action offset are the VAE's.
+
+
+LDP_PRESETS: dict[str, LDPConfig] = {
+    # The paper: 4 RGB-D frames of both cameras at 128x128, ResNet-18, 20-step proprio history,
+    # 100 DDPM steps, AdamW lr 1e-4 wd 1e-6, batch 64, 400 epochs, EMA, cosine schedule.
+    "paper": LDPConfig(),
+    # Two CPU cores, under an hour: 64x64 images, a quarter-width ResNet-18,
+    # a small U-Net and 10 DDIM steps (4 frames and a 20-step history, as the paper).
+    "cpu": LDPConfig(
+        obs=ObsConfig(image_size=64, n_obs_steps=4, vision_width=16, vision_feature_dim=64,
+                      num_keypoints=16),
+        diffusion=DiffusionConfig(num_inference_steps=10, down_dims=(64, 128, 256),
+                                  step_embed_dim=64),
+        train=PolicyTrainConfig(epochs=30, warmup_steps=100, lr=3e-4)),
+}
+
+
+def ldp_preset(name: str, **overrides) -> LDPConfig:
+    if name not in LDP_PRESETS:
+        raise ValueError(f"unknown LDP preset {name!r}; valid: {list(LDP_PRESETS)}")
+    return replace(LDP_PRESETS[name], **overrides)

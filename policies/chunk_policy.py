@@ -17,8 +17,8 @@ import torch
 
 from policies.base import Policy
 from policies.common.action_repr import GRIP, GRIPPER_OPEN_WIDTH, actions_to_pd_ee_pose, pose_to_9d
-from policies.common.chunk_model import ChunkDiffusionModel
 from policies.common.checkpoint import build_model, read_checkpoint
+from policies.common.chunk_model import ChunkDiffusionModel
 from policies.common.config import ExecutionConfig
 from policies.common.dataset import proprio_from_obs
 from policies.common.ensemble import TemporalEnsembler

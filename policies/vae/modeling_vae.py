@@ -31,6 +31,10 @@ class ActionVAE(nn.Module):
                        nn.Conv1d(cout, cout, 3, 1, 1), _gn(cout), nn.Mish()]
         self.encoder = nn.Sequential(*layers)
         self.to_moments = nn.Conv1d(chans[-1], 2 * cfg.latent_dim, 1)
+        # Start with narrow posteriors (std ~0.05): unit-variance sampling noise at
+        # initialization drowns the small initial means and stalls the reconstruction.
+        with torch.no_grad():
+            self.to_moments.bias[cfg.latent_dim:].fill_(-6.0)
         dims = [cfg.latent_len * cfg.latent_dim, *cfg.decoder_hidden]
         mlp: list[nn.Module] = []
         for din, dout in zip(dims[:-1], dims[1:]):

@@ -1,0 +1,41 @@
+"""Train the raw-action Diffusion Policy baseline on FMB rgbd demos.
+
+    python scripts/train_dp.py cpu --data demos/train --dp.obs.proprio-history 20 --run.out runs/dp
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tyro
+
+from policies.common.training import RunConfig, train_policy
+from policies.dp.configuration_dp import DP_PRESETS, DPConfig
+from policies.dp.modeling_dp import DiffusionPolicy
+
+
+@dataclass
+class Args:
+    data: list[Path] = field(default_factory=list)
+    """Demo .h5 files or folders of them, recorded or replayed with -o rgbd."""
+    dp: DPConfig = field(default_factory=lambda: DP_PRESETS["cpu"])
+    """The model and training configuration (starts from the chosen preset)."""
+    run: RunConfig = field(default_factory=RunConfig)
+
+
+def main(args: Args) -> None:
+    if not args.data:
+        raise ValueError("--data needs one or more demo .h5 files or folders")
+    cfg = args.dp
+    model = DiffusionPolicy(cfg)
+    result = train_policy(model, cfg, args.data, args.run, {})
+    print(json.dumps({"checkpoint": result["checkpoint"], "steps": result["steps"],
+                      "final_loss": result["losses"][-1] if result["losses"] else None}))
+
+
+if __name__ == "__main__":
+    # The first argument names the preset (paper or cpu); options override its fields.
+    main(tyro.extras.overridable_config_cli(
+        {name: (f"the {name} configuration", Args(dp=cfg)) for name, cfg in DP_PRESETS.items()}))

@@ -1,0 +1,51 @@
+"""Train the Latent Diffusion Policy on FMB rgbd demos, on top of a trained VAE.
+
+    python scripts/train_ldp.py cpu --data demos/train --vae runs/vae/last.pt \
+        --ldp.obs.proprio-history 20 --run.out runs/ldp
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tyro
+
+from policies.common.checkpoint import build_model, config_dict, read_checkpoint
+from policies.common.training import RunConfig, train_policy
+from policies.ldp.configuration_ldp import LDP_PRESETS, LDPConfig
+from policies.ldp.modeling_ldp import LatentDiffusionPolicy
+
+
+@dataclass
+class Args:
+    data: list[Path] = field(default_factory=list)
+    """Demo .h5 files or folders of them, recorded or replayed with -o rgbd."""
+    vae: Path = Path("runs/vae/last.pt")
+    """The action autoencoder checkpoint (scripts/train_vae.py)."""
+    ldp: LDPConfig = field(default_factory=lambda: LDP_PRESETS["cpu"])
+    """The model and training configuration (starts from the chosen preset)."""
+    run: RunConfig = field(default_factory=RunConfig)
+
+
+def main(args: Args) -> None:
+    if not args.data:
+        raise ValueError("--data needs one or more demo .h5 files or folders")
+    cfg = args.ldp
+    vae_ckpt = read_checkpoint(args.vae)
+    if vae_ckpt["policy_type"] != "vae":
+        raise ValueError(f"{args.vae} holds a {vae_ckpt['policy_type']!r} model; --vae needs "
+                         f"a 'vae' checkpoint")
+    vae = build_model(vae_ckpt)
+    model = LatentDiffusionPolicy(cfg, vae.cfg)
+    model.load_vae(vae.state_dict())
+    result = train_policy(model, cfg, args.data, args.run, config_dict(vae=vae.cfg))
+    print(json.dumps({"checkpoint": result["checkpoint"], "steps": result["steps"],
+                      "final_loss": result["losses"][-1] if result["losses"] else None}))
+
+
+if __name__ == "__main__":
+    # The first argument names the preset (paper or cpu); options override its fields.
+    main(tyro.extras.overridable_config_cli(
+        {name: (f"the {name} configuration", Args(ldp=cfg)) for name, cfg in LDP_PRESETS.items()}))

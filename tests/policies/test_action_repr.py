@@ -1,0 +1,78 @@
+from __future__ import annotations
+
+import gymnasium as gym
+import h5py
+import numpy as np
+import torch
+from mani_skill.utils.geometry.rotation_conversions import euler_angles_to_matrix, random_rotations
+
+import fmb_tasks  # noqa: F401
+from policies.common.action_repr import (
+    actions_to_pd_ee_pose,
+    matrix_to_rot6d,
+    pd_ee_pose_to_actions,
+    pose_to_9d,
+    rot6d_to_matrix,
+    rotation_angle_deg,
+    tcp_to_actions,
+)
+
+
+def test_rot6d_round_trip_and_gram_schmidt():
+    rot = random_rotations(64, dtype=torch.float64)
+    torch.testing.assert_close(rot6d_to_matrix(matrix_to_rot6d(rot)), rot)
+    noisy = matrix_to_rot6d(rot) + 0.05 * torch.randn(64, 6, dtype=torch.float64)
+    fixed = rot6d_to_matrix(noisy)
+    eye = torch.eye(3, dtype=torch.float64).expand(64, 3, 3)
+    torch.testing.assert_close(fixed.transpose(1, 2) @ fixed, eye)
+    torch.testing.assert_close(torch.linalg.det(fixed), torch.ones(64, dtype=torch.float64))
+    # Gram-Schmidt keeps the first column's direction.
+    first = noisy[:, :3] / noisy[:, :3].norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(fixed[..., 0], first)
+
+
+def test_pd_ee_pose_conversion_round_trip_with_offset_root():
+    root = torch.tensor([[0.3, -0.2, 0.1, *torch.nn.functional.normalize(
+        torch.tensor([0.9, 0.1, 0.0, 0.4]), dim=0)]])
+    ee = torch.cat([torch.randn(20, 3) * 0.3, (torch.rand(20, 3) - 0.5) * 2.0,
+                    torch.tensor([1.0, -1.0]).repeat(10)[:, None]], dim=-1)
+    back = actions_to_pd_ee_pose(pd_ee_pose_to_actions(ee, root), root)
+    torch.testing.assert_close(back[:, :3], ee[:, :3], atol=1e-5, rtol=0)
+    torch.testing.assert_close(euler_angles_to_matrix(back[:, 3:6], "XYZ"),
+                               euler_angles_to_matrix(ee[:, 3:6], "XYZ"), atol=1e-5, rtol=0)
+    torch.testing.assert_close(back[:, 6], ee[:, 6])
+
+
+def test_converted_recorded_actions_track_in_the_env(demo_file):
+    with h5py.File(demo_file) as f:
+        group = f["traj_0"]
+        recorded = torch.as_tensor(group["actions"][:])
+        tcp = torch.as_tensor(group["obs"]["extra"]["tcp_pose"][:])
+    env = gym.make("FMB-CupTransport-v1", split="train", obs_mode="state_dict",
+                   control_mode="pd_ee_pose", fluid=False)
+    steps = recorded.shape[0]
+    try:
+        def execute(action_of_step) -> torch.Tensor:
+            env.reset(seed=0, options={"config_index": 0})
+            root = env.unwrapped.agent.robot.pose.raw_pose
+            poses = []
+            for t in range(steps):
+                obs, *_ = env.step(actions_to_pd_ee_pose(action_of_step(t, root), root))
+                poses.append(obs["extra"]["tcp_pose"][0])
+            return torch.stack(poses)
+
+        # 1) The recorded pd_ee_pose commands through the 10-D representation and back
+        #    reproduce the recorded episode.
+        exact = execute(lambda t, root: pd_ee_pose_to_actions(recorded[t:t + 1], root))
+        assert (exact[:, :3] - tcp[1:, :3]).norm(dim=-1).max() < 1e-3
+        # 2) Actions derived from the recorded TCP path (3 steps ahead, as the training
+        #    labels) make the controller follow that path.
+        derived = execute(lambda t, root: tcp_to_actions(tcp[min(t + 3, steps)][None],
+                                                         recorded[t:t + 1, -1]))
+        pos_err = (derived[:, :3] - tcp[1:, :3]).norm(dim=-1)
+        rot_err = rotation_angle_deg(pose_to_9d(derived)[:, 3:9], pose_to_9d(tcp[1:])[:, 3:9])
+        assert pos_err.mean() < 5e-3 and pos_err[-20:].max() < 5e-3, pos_err.max()
+        assert rot_err.median() < 2.0
+        assert np.isfinite(pos_err.numpy()).all()
+    finally:
+        env.close()

@@ -1,0 +1,118 @@
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import pytest
+import torch
+from lowlevel_tiny import OBS, SENSOR_SIZE, dp_config, ldp_config, vae_config
+
+import fmb_tasks  # noqa: F401
+from policies.base import make_policy
+from policies.common.checkpoint import build_model, config_dict, read_checkpoint, save_checkpoint
+from policies.common.dataset import ChunkDataset, action_chunks, load_episodes
+from policies.common.training import RunConfig, train_vae
+from policies.dp.modeling_dp import DiffusionPolicy
+from policies.ldp.modeling_ldp import LatentDiffusionPolicy
+
+
+@pytest.fixture(scope="module")
+def episodes(demo_file):
+    return load_episodes(demo_file, action_offset=3, cameras=OBS.cameras,
+                         image_size=OBS.image_size, use_depth=True)
+
+
+def test_dataset_reads_keyframes_and_histories(demo_file, episodes):
+    ep = episodes[0]
+    meta = json.loads(demo_file.with_suffix(".json").read_text())["episodes"][0]
+    grasp = meta["fmb"]["keyframes"][0]
+    assert ep.actions.shape == (meta["elapsed_steps"], 10)
+    assert ep.images["front_camera"].shape == (ep.length + 1, 4, 32, 32)
+    # Goal: the grasp pose before the grasp step, the place pose from it on.
+    assert torch.allclose(ep.goal[grasp["step"] - 1, :3], torch.tensor(grasp["tcp_pose"][:3]))
+    assert not torch.allclose(ep.goal[grasp["step"], :3], torch.tensor(grasp["tcp_pose"][:3]))
+    # Gripper width: open until the grasp command, closed after it.
+    assert ep.actions[grasp["step"] - 1, 9] == pytest.approx(0.08)
+    assert ep.actions[grasp["step"], 9] == pytest.approx(0.0)
+    item = ChunkDataset(episodes, 32, 2, 4)[0]
+    assert item["actions"].shape == (32, 10) and item["proprio"].shape == (4, 19)
+    assert item["image.hand_camera"].shape == (2, 4, 32, 32)
+    torch.testing.assert_close(item["proprio"][0], item["proprio"][-1])  # padded at t = 0
+
+
+def test_loader_rejects_demos_without_keyframes(demo_file, tmp_path):
+    (tmp_path / "d.h5").symlink_to(demo_file)
+    meta = json.loads(demo_file.with_suffix(".json").read_text())
+    del meta["episodes"][0]["fmb"]
+    (tmp_path / "d.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="keyframes"):
+        load_episodes(tmp_path / "d.h5")
+
+
+def test_vae_training_loop_reduces_loss_checkpoints_and_resumes(demo_file, tmp_path):
+    cfg = vae_config()
+    run = RunConfig(out=tmp_path / "vae", max_steps=40)
+    result = train_vae(cfg, [demo_file], run)
+    losses = result["losses"]
+    assert len(losses) == 40 and sum(losses[-5:]) < 0.5 * sum(losses[:5])
+    assert result["reconstruction"]["pos_mean_mm"] > 0
+    ckpt = read_checkpoint(tmp_path / "vae" / "last.pt")
+    assert ckpt["policy_type"] == "vae" and ckpt["step"] == 40
+    resumed = train_vae(cfg, [demo_file], RunConfig(out=tmp_path / "vae", max_steps=45,
+                                                    resume=True))
+    assert resumed["steps"] == 45 and len(resumed["losses"]) == 5
+
+
+@pytest.mark.parametrize("kind", ["ldp", "dp"])
+def test_few_training_steps_reduce_the_loss_on_a_real_demo(kind, episodes):
+    torch.manual_seed(0)
+    model = (LatentDiffusionPolicy(ldp_config(), vae_config()) if kind == "ldp"
+             else DiffusionPolicy(dp_config()))
+    if kind == "ldp":  # an untrained VAE stands in for a trained one here
+        model.vae.action_norm.fit(action_chunks(episodes, 32))
+    model.fit(episodes)
+    data = ChunkDataset(episodes, model.horizon, OBS.n_obs_steps, OBS.proprio_history)
+    batch = torch.utils.data.default_collate([data[i] for i in range(0, len(data), 8)][:32])
+
+    def loss() -> float:
+        return model.compute_loss(batch, generator=torch.Generator().manual_seed(0))["loss"]
+
+    with torch.no_grad():
+        before = loss().item()
+    opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
+    for _ in range(40):
+        value = model.compute_loss(batch)["loss"]
+        opt.zero_grad()
+        value.backward()
+        opt.step()
+    with torch.no_grad():
+        assert loss().item() < 0.9 * before
+
+
+def test_checkpoint_runs_through_make_policy_in_the_env(episodes, tmp_path):
+    model = LatentDiffusionPolicy(ldp_config(), vae_config())
+    model.vae.action_norm.fit(action_chunks(episodes, 32))
+    model.fit(episodes)
+    path = tmp_path / "ldp.pt"
+    save_checkpoint(path, model, "ldp", config_dict(policy=model.cfg, vae=model.vae_cfg))
+    save_checkpoint(tmp_path / "vae.pt", model.vae, "vae", config_dict(vae=model.vae_cfg))
+    with pytest.raises(ValueError, match="'ldp', 'dp'"):
+        make_policy(str(tmp_path / "vae.pt"))
+    policy = make_policy(str(path), latency_s=0.06)
+    assert policy.control_mode == "pd_ee_pose"
+    env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode="rgbd",
+                   control_mode=policy.control_mode, fluid=False,
+                   sensor_configs={"width": SENSOR_SIZE, "height": SENSOR_SIZE})
+    try:
+        obs, _ = env.reset(seed=0, options={"config_index": 0})
+        policy.reset(env)
+        for step in range(4):
+            action = policy.act(obs, step)
+            assert action.shape == (1, 7) and torch.isfinite(action).all()
+            obs, *_ = env.step(action)
+        assert policy.executor.dropped[1:] == [1] * (len(policy.executor.dropped) - 1)
+        with pytest.raises(ValueError, match="rgbd"):
+            policy.act({"agent": {}}, 4)
+    finally:
+        env.close()
+    assert build_model(read_checkpoint(path)).latent_scale > 0

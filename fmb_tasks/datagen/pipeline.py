@@ -242,7 +242,17 @@ def _worker_generate(job: tuple[GenerationSettings, str, int]) -> EpisodeLog:
         if "generator" in _WORKER:
             _WORKER["generator"].close()
         _WORKER.update(key=(settings, out), generator=DemoGenerator(settings, Path(out)))
-    return _WORKER["generator"].generate(index)
+    generator: DemoGenerator = _WORKER["generator"]
+    try:
+        return generator.generate(index)
+    except Exception as error:  # noqa: BLE001 - logged per episode, the run goes on
+        # A crash in one episode (a solver or simulator error) must not end a long run; it is
+        # logged with its type and message, counted in the summary, and retried on resume
+        # only if the log line is removed.
+        generator._remove(f"ep_{index:05d}")
+        config_index, seed = settings.episode(index)
+        return EpisodeLog(index, config_index, seed, False, "error",
+                          f"{type(error).__name__}: {error}")
 
 
 def _load_log(path: Path) -> dict[int, EpisodeLog]:

@@ -243,7 +243,10 @@ class TransportPlanner:
         waypoints = waypoints[keep]
         if len(waypoints) < 2:
             return hold(waypoints[0], self.control_dt, self.control_dt)
-        return time_parametrize(arc_length(waypoints), waypoints, limits, self.control_dt)
+        try:
+            return time_parametrize(arc_length(waypoints), waypoints, limits, self.control_dt)
+        except RuntimeError as error:
+            raise PlanningError(f"timing: {error}") from error
 
     def _timed_cartesian(self, control_points: np.ndarray, quat: np.ndarray, seed: np.ndarray,
                          limits: TimingLimits, what: str, check_collision: bool,
@@ -256,7 +259,11 @@ class TransportPlanner:
         quats = np.array([qmult(axangle2quat([0, 0, 1], yaw * f), quat)
                           for f in s / curve.length])
         q = self._ik_path(curve(s), quats, seed, what, check_collision)
-        motion = time_parametrize(s, q[:, :ARM_DOF], limits, self.control_dt, cartesian=curve)
+        try:
+            motion = time_parametrize(s, q[:, :ARM_DOF], limits, self.control_dt,
+                                      cartesian=curve)
+        except RuntimeError as error:
+            raise PlanningError(f"timing: {error} along the {what}") from error
         return motion, q[-1]
 
     def plan(self, grasp: GraspCandidate, geometry: SceneGeometry, start_qpos: np.ndarray,

@@ -3,8 +3,8 @@
 This stands in for cuRobo. For a judged grasp it plans, in the robot's joint space:
 
 1. reach: current configuration -> pre-grasp (``pregrasp_distance`` back along the approach), by
-   mplib's screw motion, falling back to RRT-Connect, with the table, platform and cup as
-   point-cloud obstacles;
+   mplib's screw motion, else two screw motions via a hover pose, with the table, platform and
+   cup as point-cloud obstacles (RRT-Connect is avoided: it cannot be seeded in mplib 0.1.1);
 2. approach: a straight line to the grasp; close the gripper;
 3. transport: lift, carry and lower along one C2 Cartesian curve (``timing.CartesianPath``)
    with the hand's orientation fixed, so the cup stays upright; IK along the curve every
@@ -146,6 +146,8 @@ class TransportPlanner:
         self.base_pose = root
         self.planner.set_base_pose(root)
         self._tcp_index = self.planner.link_name_2_idx[MOVE_GROUP]
+        self._joint_limits = np.asarray(self.planner.joint_limits, dtype=np.float64)
+        self._rng = np.random.default_rng(0)
 
     # --------------------------------------------------------------- kinematics --
     def _to_base(self, pose: np.ndarray) -> np.ndarray:
@@ -174,13 +176,21 @@ class TransportPlanner:
         return result
 
     def _ik_near(self, pose: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
-        """Seeded IK, then random restarts (mplib's IK) keeping the solution nearest the seed."""
+        """Seeded IK, else restarts from random configurations drawn from the plan's own
+        generator, keeping the solution nearest the seed. (mplib's ``IK`` restarts from an
+        unseeded C++ generator, which would make plans depend on earlier episodes.)"""
         solved = self._ik_seeded(pose, seed)
         if solved is not None:
             return solved
-        status, solutions = self.planner.IK(self._to_base(pose), np.asarray(seed, np.float64),
-                                            n_init_qpos=8)
-        if status != "Success" or not solutions:
+        low, high = self._joint_limits[:, 0], self._joint_limits[:, 1]
+        solutions = []
+        for _ in range(8):
+            start = np.asarray(seed, np.float64).copy()
+            start[:ARM_DOF] = self._rng.uniform(low[:ARM_DOF], high[:ARM_DOF])
+            solved = self._ik_seeded(pose, start)
+            if solved is not None:
+                solutions.append(solved)
+        if not solutions:
             return None
         return min(solutions, key=lambda q: np.abs(q[:ARM_DOF] - seed[:ARM_DOF]).max())
 
@@ -226,16 +236,27 @@ class TransportPlanner:
         return np.asarray(points)
 
     def _reach(self, start: np.ndarray, pre_pose: np.ndarray) -> np.ndarray:
-        """Joint waypoints from ``start`` to the pre-grasp, avoiding the scene."""
-        kwargs = dict(use_point_cloud=True, wrt_world=True)
-        result = self.planner.plan_screw(pre_pose, start, time_step=self.control_dt, **kwargs)
-        if result["status"] != "Success":
-            result = self.planner.plan_qpos_to_pose(pre_pose, start, time_step=self.control_dt,
-                                                    planning_time=1.0, **kwargs)
-        if result["status"] != "Success":
-            raise PlanningError(f"reach: no collision-free path to the pre-grasp "
-                                f"({result['status']})")
-        return np.asarray(result["position"])
+        """Joint waypoints from ``start`` to the pre-grasp, avoiding the scene: a screw motion,
+        else two via a hover pose above the pre-grasp. Both are deterministic; mplib's
+        RRT-Connect is not (its sampler cannot be seeded in mplib 0.1.1), and an evaluation
+        must give the same plan for the same episode."""
+        kwargs = dict(use_point_cloud=True, wrt_world=True, time_step=self.control_dt)
+        result = self.planner.plan_screw(pre_pose, start.copy(), **kwargs)
+        if result["status"] == "Success":
+            return np.asarray(result["position"])
+        hover = pre_pose.copy()
+        hover[2] += 0.12
+        first = self.planner.plan_screw(hover, start.copy(), **kwargs)
+        if first["status"] == "Success":
+            mid = np.concatenate([first["position"][-1], start[ARM_DOF:]])
+            second = self.planner.plan_screw(pre_pose, mid, **kwargs)
+            if second["status"] == "Success":
+                return np.concatenate([first["position"], second["position"]])
+            result = second
+        else:
+            result = first
+        raise PlanningError(f"reach: no collision-free path to the pre-grasp "
+                            f"({result['status']})")
 
     def _timed_joint_path(self, waypoints: np.ndarray, limits: TimingLimits) -> TimedPath:
         keep = np.concatenate([[True], np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
@@ -271,6 +292,9 @@ class TransportPlanner:
         """The cheapest feasible plan for ``grasp`` over the sampled place poses."""
         s = self.settings
         start = np.asarray(start_qpos, dtype=np.float64)
+        # IK restarts draw from a generator of this plan's own, so a plan depends only on the
+        # episode and the caller's generator, not on what was planned before.
+        self._rng = np.random.default_rng(rng.integers(2**63))
         self.planner.update_point_cloud(self._obstacles(geometry, with_cup=True), radius=0.005)
         errors: list[str] = []
         # The two finger orderings are the same grasp; the wrist may reach only one of them.

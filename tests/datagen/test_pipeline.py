@@ -123,3 +123,20 @@ def test_screens_reject_a_planted_jerky_transport(generated) -> None:
     out, _ = generated
     meta = json.loads((out / "trajectory.json").read_text())
     assert jerky_run.max_tilt_deg > 2 * meta["episodes"][0]["fmb"]["screening"]["max_tilt_deg"]
+
+
+def test_expert_plans_depend_only_on_the_episode(generated) -> None:
+    """The same episode planned before and after another one gives the same actions: nothing
+    random in planning may come from an unseeded generator or from earlier episodes."""
+    from policies.expert import ExpertPolicy
+
+    env = pipeline._WORKER["generator"].env
+    plans = []
+    for config_index in (1, 0, 1):
+        env.reset(seed=3, options={"config_index": config_index})
+        expert = ExpertPolicy()
+        expert.reset(env)
+        assert expert.failure is None
+        plans.append(expert._actions)
+    np.testing.assert_array_equal(plans[0], plans[2])
+    assert plans[0].shape != plans[1].shape or not np.array_equal(plans[0], plans[1])

@@ -51,12 +51,17 @@ def _scalar(value: Any) -> Any:
 
 def run_scripted_episode(split: str, config_index: int, seed: int, out_dir: Path | None = None,
                          obs_mode: str = "rgbd", video: bool = True,
-                         env_kwargs: dict[str, Any] | None = None) -> EpisodeResult:
+                         env_kwargs: dict[str, Any] | None = None,
+                         max_steps: int | None = None) -> EpisodeResult:
     """One scripted episode of ``split``'s config ``config_index``.
 
     With ``out_dir`` the episode is recorded with ManiSkill's ``RecordEpisode`` (trajectory .h5 +
     .json readable by ``python -m fmb_tasks.replay``, and an mp4 when ``video``).
+    ``max_steps`` cuts the episode after that many control steps (the default runs the whole
+    script plus a few settling steps); a cut episode is scored as it stands.
     """
+    if max_steps is not None and max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
     check_split(split)
     env = gym.make(ENV_ID, split=split, obs_mode=obs_mode, control_mode="pd_ee_pose",
                    render_mode="rgb_array", **(env_kwargs or {}))
@@ -74,7 +79,10 @@ def run_scripted_episode(split: str, config_index: int, seed: int, out_dir: Path
         policy.reset(env)
         tilts, tcps = [], []
         # A few steps past the script's end so the robot settles and success can be judged.
-        for step in range(policy.num_steps + 10):
+        num_steps = policy.num_steps + 10
+        if max_steps is not None:
+            num_steps = min(num_steps, max_steps)
+        for step in range(num_steps):
             _, _, _, _, info = env.step(policy.act(min(step, policy.num_steps)))
             tilts.append(_scalar(info["tilt_rad"]))
             tcps.append(info["tcp_pos"][0].cpu().numpy())

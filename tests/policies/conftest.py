@@ -1,45 +1,116 @@
-"""One tiny real demo per test session: a scripted episode recorded in rgbd (small sensor
-images, no liquid, to keep it fast), with the demo generator's "fmb" keyframes added here from
-the gripper command's sign changes (the loader itself never guesses keyframes)."""
+"""Real demos shared by the policy tests, recorded once per session (no liquid, to keep it fast):
+
+* ``scripted_demo``: the whole scripted episode with state observations and env states (a
+  few ms a step). The keyframe tests re-render the frames they need from its env states, the
+  action tests and the VAE read its recorded TCP path.
+* ``demo_file``: the same episode in rgbd with small sensor images, cut a little after the
+  grasp. Rendering costs ~0.1 s a frame on CPU whatever the image size, so the recording
+  stops once the grasp and the switch of the goal to the place pose are in it; its place
+  keyframe (pose and step) comes from the whole episode, past the cut.
+
+Both carry the demo generator's "fmb" keyframes, added here from the gripper command's sign
+changes (the loaders themselves never guess keyframes).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+import torch
 from lowlevel_tiny import SENSOR_SIZE
 
+SPLIT, CONFIG_INDEX, SEED = "train", 0, 0
+STEPS_AFTER_GRASP = 16  # of the rgbd demo: the gripper closes, the goal is the place pose
 
-def add_keyframes(h5_path: Path) -> None:
+
+@contextlib.contextmanager
+def torch_threads(n: int):
+    threads = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    # On the shared 2-core CI machine, torch's second intra-op thread competes with the
+    # renderer's and other jobs' threads: the tiny models' steps run several times faster
+    # with one.
+    with torch_threads(1):
+        yield
+
+
+def keyframe_steps(h5_path: Path) -> tuple[int, int]:
+    """Grasp and place steps: the first actions carrying the closing / opening command."""
+    with h5py.File(h5_path) as f:
+        gripper = np.asarray(f["traj_0"]["actions"][:, -1])
+    changes = np.flatnonzero(np.sign(gripper[1:]) != np.sign(gripper[:-1])) + 1
+    assert len(changes) == 2 and gripper[changes[0]] < 0 < gripper[changes[1]], changes
+    return int(changes[0]), int(changes[1])
+
+
+def annotate(h5_path: Path, keyframes: list[dict], fmb: dict) -> None:
     meta_path = h5_path.with_suffix(".json")
     meta = json.loads(meta_path.read_text())
-    with h5py.File(h5_path) as f:
-        for episode in meta["episodes"]:
-            group = f[f"traj_{episode['episode_id']}"]
-            gripper = np.asarray(group["actions"][:, -1])
-            tcp = np.asarray(group["obs"]["extra"]["tcp_pose"])
-            close = int(np.flatnonzero((gripper[1:] < 0) & (gripper[:-1] > 0))[0]) + 1
-            opened = int(np.flatnonzero((gripper[1:] > 0) & (gripper[:-1] < 0))[0]) + 1
-            episode["fmb"] = {"keyframes": [
-                {"name": "grasp", "step": close, "tcp_pose": tcp[close].tolist()},
-                {"name": "place", "step": opened, "tcp_pose": tcp[opened].tolist()}],
-                "instruction": "", "split": "train", "scene": "", "cup": {}, "judge": "",
-                "screening": {}}
+    meta["episodes"][0]["fmb"] = {"keyframes": keyframes, "judge": "", "screening": {},
+                                  "cup": {}, **fmb}
     meta_path.write_text(json.dumps(meta))
 
 
 @pytest.fixture(scope="session")
-def demo_file(tmp_path_factory) -> Path:
+def scripted_demo(tmp_path_factory) -> Path:
+    """The whole scripted episode (obs_mode state_dict: the TCP pose and qpos are recorded,
+    no images), annotated with its grasp and place keyframes."""
     from fmb_tasks.rollout import run_scripted_episode
 
-    out = tmp_path_factory.mktemp("demo")
-    result = run_scripted_episode(
-        "train", 0, 0, out_dir=out, obs_mode="rgbd", video=False,
-        env_kwargs={"fluid": False,
-                    "sensor_configs": {"width": SENSOR_SIZE, "height": SENSOR_SIZE}})
+    out = tmp_path_factory.mktemp("scripted_demo")
+    with torch_threads(1):
+        result = run_scripted_episode(SPLIT, CONFIG_INDEX, SEED, out_dir=out,
+                                      obs_mode="state_dict", video=False,
+                                      env_kwargs={"fluid": False})
+    assert result.success
     path = Path(result.trajectory)
-    add_keyframes(path)
+    with h5py.File(path) as f:
+        tcp = np.asarray(f["traj_0"]["obs"]["extra"]["tcp_pose"])
+    keyframes = [{"name": name, "step": step, "tcp_pose": tcp[step].tolist()}
+                 for name, step in zip(("grasp", "place"), keyframe_steps(path))]
+    annotate(path, keyframes, {"instruction": result.instruction, "split": SPLIT,
+                               "scene": result.scene})
+    return path
+
+
+@pytest.fixture(scope="session")
+def demo_file(tmp_path_factory, scripted_demo) -> Path:
+    """The scripted episode recorded in rgbd (SENSOR_SIZE px images) up to STEPS_AFTER_GRASP
+    steps after the grasp, with the whole episode's keyframes."""
+    from fmb_tasks.rollout import run_scripted_episode
+
+    meta = json.loads(scripted_demo.with_suffix(".json").read_text())["episodes"][0]
+    keyframes = meta["fmb"]["keyframes"]
+    grasp = keyframes[0]["step"]
+    out = tmp_path_factory.mktemp("demo")
+    with torch_threads(1):
+        result = run_scripted_episode(
+            SPLIT, CONFIG_INDEX, SEED, out_dir=out, obs_mode="rgbd", video=False,
+            env_kwargs={"fluid": False,
+                        "sensor_configs": {"width": SENSOR_SIZE, "height": SENSOR_SIZE}},
+            max_steps=grasp + STEPS_AFTER_GRASP)
+    path = Path(result.trajectory)
+    # The same episode as the state recording, cut short: same commands, same TCP path.
+    with h5py.File(path) as f, h5py.File(scripted_demo) as full:
+        steps = f["traj_0"]["actions"].shape[0]
+        assert steps == grasp + STEPS_AFTER_GRASP
+        np.testing.assert_array_equal(f["traj_0"]["actions"][:],
+                                      full["traj_0"]["actions"][:steps])
+        np.testing.assert_allclose(f["traj_0"]["obs"]["extra"]["tcp_pose"][:],
+                                   full["traj_0"]["obs"]["extra"]["tcp_pose"][:steps + 1],
+                                   atol=1e-5)
+    annotate(path, keyframes, {k: meta["fmb"][k] for k in ("instruction", "split", "scene")})
     return path

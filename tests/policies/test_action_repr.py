@@ -43,8 +43,8 @@ def test_pd_ee_pose_conversion_round_trip_with_offset_root():
     torch.testing.assert_close(back[:, 6], ee[:, 6])
 
 
-def test_converted_recorded_actions_track_in_the_env(demo_file):
-    with h5py.File(demo_file) as f:
+def test_converted_recorded_actions_track_in_the_env(scripted_demo):
+    with h5py.File(scripted_demo) as f:
         group = f["traj_0"]
         recorded = torch.as_tensor(group["actions"][:])
         tcp = torch.as_tensor(group["obs"]["extra"]["tcp_pose"][:])

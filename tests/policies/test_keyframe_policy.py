@@ -1,9 +1,9 @@
 """Keyframe policy on a tiny real demo: fusion against the renderer, demo reading (recorded
 rgbd obs and re-rendered env states agree), training, checkpoints, inference shapes.
 
-The demo is one scripted episode recorded with state observations (a full rgbd recording
-takes about a minute on CPU); its keyframe frames are re-rendered from the env states, which
-the tests show to match an rgbd recording."""
+The demo is the session's scripted episode recorded with state observations (conftest.py; a
+full rgbd recording takes about a minute on CPU); its keyframe frames are re-rendered from the
+env states, which the tests show to match an rgbd recording."""
 
 from __future__ import annotations
 
@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 import torch
 
-from fmb_tasks.rollout import run_scripted_episode
 from policies.keyframe.configuration_keyframe import get_config
 from policies.keyframe.dataset import (
     GRIPPER_CLOSED,
@@ -44,17 +43,6 @@ TINY = get_config("cpu").replace(image_size=16, patch_size=4, dim=32, heads=2,
                                  grasp_sample_steps=(0, 3), place_sample_offsets=(2, 6))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    # On the shared 2-core CI machine, torch's second intra-op thread competes with the
-    # renderer's and other jobs' threads: a tiny step takes ~1 s with two threads, ~0.1 s
-    # with one.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
 def renderer():
     # Also render the renderer's position buffer: the fusion test's ground truth.
@@ -64,29 +52,10 @@ def renderer():
 
 
 @pytest.fixture(scope="module")
-def demo_dir(tmp_path_factory, renderer) -> Path:
-    """One scripted episode with FMB keyframe annotations added to its json."""
-    out = tmp_path_factory.mktemp("keyframe_demo")
-    result = run_scripted_episode(SPLIT, CONFIG_INDEX, SEED, out_dir=out, obs_mode="state",
-                                  video=False, env_kwargs={"fluid": False})
-    assert result.success
-    json_path = out / f"{NAME}.json"
-    meta = json.loads(json_path.read_text())
-    with h5py.File(out / f"{NAME}.h5") as f:
-        group = f["traj_0"]
-        gripper = np.asarray(group["actions"])[:, -1]
-        # Keyframe steps: the first action carrying the new gripper command.
-        changes = np.flatnonzero(np.sign(gripper[1:]) != np.sign(gripper[:-1])) + 1
-        assert len(changes) == 2 and gripper[changes[0]] < 0 < gripper[changes[1]]
-        # tcp_pose from the observation at that step (re-rendered from the env state).
-        obs = renderer.render(meta["env_info"], meta["episodes"][0], group, changes.tolist())
-    meta["episodes"][0]["fmb"] = {
-        "keyframes": [{"name": name, "step": int(step),
-                       "tcp_pose": o["extra"]["tcp_pose"].tolist()}
-                      for name, step, o in zip(("grasp", "place"), changes, obs)],
-        "instruction": result.instruction, "split": SPLIT, "scene": result.scene}
-    json_path.write_text(json.dumps(meta))
-    return out
+def demo_dir(scripted_demo) -> Path:
+    """One scripted episode (state observations) with FMB keyframe annotations in its json."""
+    assert scripted_demo.name == f"{NAME}.h5"
+    return scripted_demo.parent
 
 
 @pytest.fixture(scope="module")

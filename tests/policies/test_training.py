@@ -49,16 +49,16 @@ def test_loader_rejects_demos_without_keyframes(demo_file, tmp_path):
         load_episodes(tmp_path / "d.h5")
 
 
-def test_vae_training_loop_reduces_loss_checkpoints_and_resumes(demo_file, tmp_path):
+def test_vae_training_loop_reduces_loss_checkpoints_and_resumes(scripted_demo, tmp_path):
     cfg = vae_config()
     run = RunConfig(out=tmp_path / "vae", max_steps=40)
-    result = train_vae(cfg, [demo_file], run)
+    result = train_vae(cfg, [scripted_demo], run)
     losses = result["losses"]
     assert len(losses) == 40 and sum(losses[-5:]) < 0.5 * sum(losses[:5])
     assert result["reconstruction"]["pos_mean_mm"] > 0
     ckpt = read_checkpoint(tmp_path / "vae" / "last.pt")
     assert ckpt["policy_type"] == "vae" and ckpt["step"] == 40
-    resumed = train_vae(cfg, [demo_file], RunConfig(out=tmp_path / "vae", max_steps=45,
+    resumed = train_vae(cfg, [scripted_demo], RunConfig(out=tmp_path / "vae", max_steps=45,
                                                     resume=True))
     assert resumed["steps"] == 45 and len(resumed["losses"]) == 5
 

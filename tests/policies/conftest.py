@@ -47,6 +47,21 @@ def one_torch_thread():
         yield
 
 
+@pytest.fixture(scope="session", autouse=True)
+def render_context():
+    # SAPIEN frees its render context (compiled shaders included) when the last render system
+    # goes, so every rgbd env built after the others were closed would pay the ~8 s CPU of a
+    # first camera picture again. Holding a render system on the envs' render device for the
+    # session keeps it (the device is ManiSkill's default choice, CUDA where there is one).
+    import sapien
+    from mani_skill.envs.utils.system.backend import parse_sim_and_render_backend
+    from mani_skill.render.utils import can_render
+
+    device = parse_sim_and_render_backend("physx_cpu", "gpu").render_device
+    system = sapien.render.RenderSystem(device) if can_render(device) else None
+    yield system
+
+
 def keyframe_steps(h5_path: Path) -> tuple[int, int]:
     """Grasp and place steps: the first actions carrying the closing / opening command."""
     with h5py.File(h5_path) as f:

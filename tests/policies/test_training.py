@@ -72,7 +72,8 @@ def test_few_training_steps_reduce_the_loss_on_a_real_demo(kind, episodes):
         model.vae.action_norm.fit(action_chunks(episodes, 32))
     model.fit(episodes)
     data = ChunkDataset(episodes, model.horizon, OBS.n_obs_steps, OBS.proprio_history)
-    batch = torch.utils.data.default_collate([data[i] for i in range(0, len(data), 8)][:32])
+    # Every 4th step of the short demo: 22 samples (seed 0: ldp 0.86, dp 0.77 of the loss).
+    batch = torch.utils.data.default_collate([data[i] for i in range(0, len(data), 4)][:32])
 
     def loss() -> float:
         return model.compute_loss(batch, generator=torch.Generator().manual_seed(0))["loss"]

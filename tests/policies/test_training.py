@@ -49,16 +49,16 @@ def test_loader_rejects_demos_without_keyframes(demo_file, tmp_path):
         load_episodes(tmp_path / "d.h5")
 
 
-def test_vae_training_loop_reduces_loss_checkpoints_and_resumes(demo_file, tmp_path):
+def test_vae_training_loop_reduces_loss_checkpoints_and_resumes(scripted_demo, tmp_path):
     cfg = vae_config()
     run = RunConfig(out=tmp_path / "vae", max_steps=40)
-    result = train_vae(cfg, [demo_file], run)
+    result = train_vae(cfg, [scripted_demo], run)
     losses = result["losses"]
     assert len(losses) == 40 and sum(losses[-5:]) < 0.5 * sum(losses[:5])
     assert result["reconstruction"]["pos_mean_mm"] > 0
     ckpt = read_checkpoint(tmp_path / "vae" / "last.pt")
     assert ckpt["policy_type"] == "vae" and ckpt["step"] == 40
-    resumed = train_vae(cfg, [demo_file], RunConfig(out=tmp_path / "vae", max_steps=45,
+    resumed = train_vae(cfg, [scripted_demo], RunConfig(out=tmp_path / "vae", max_steps=45,
                                                     resume=True))
     assert resumed["steps"] == 45 and len(resumed["losses"]) == 5
 
@@ -72,7 +72,8 @@ def test_few_training_steps_reduce_the_loss_on_a_real_demo(kind, episodes):
         model.vae.action_norm.fit(action_chunks(episodes, 32))
     model.fit(episodes)
     data = ChunkDataset(episodes, model.horizon, OBS.n_obs_steps, OBS.proprio_history)
-    batch = torch.utils.data.default_collate([data[i] for i in range(0, len(data), 8)][:32])
+    # Every 4th step of the short demo: 22 samples (seed 0: ldp 0.86, dp 0.77 of the loss).
+    batch = torch.utils.data.default_collate([data[i] for i in range(0, len(data), 4)][:32])
 
     def loss() -> float:
         return model.compute_loss(batch, generator=torch.Generator().manual_seed(0))["loss"]

@@ -5,7 +5,10 @@ first and then hands every flag to it unchanged, e.g.::
 
     python -m fmb_tasks.replay --traj-path demos/trajectory.h5 -o rgbd --use-env-states --save-traj
 
-One fix on top: mani-skill 3.0.1's CPU replay with ``--use-env-states --save-traj`` writes the
+Two fixes on top. ManiSkill writes a fresh JSON for the replayed file that keeps only its own
+episode fields; the extra fields of the source episodes (the demo pipeline's ``fmb`` block:
+keyframes, instruction, judge, screening) are copied over, episodes paired by their reset
+arguments. And mani-skill 3.0.1's CPU replay with ``--use-env-states --save-traj`` writes the
 state of step 1 in place of step 0 in the new file (it drops the first recorded state before
 copying "the first" one). After the replay we copy step 0's state back from the source file.
 """
@@ -26,21 +29,28 @@ def _episodes(json_path: Path) -> list[dict]:
     return json.loads(json_path.read_text()).get("episodes", []) if json_path.exists() else []
 
 
+def _pair_episodes(source: Path, replayed: Path) -> list[tuple[dict, dict]]:
+    """(source episode, replayed episode) pairs, matched in order by their reset arguments
+    (replays renumber episodes and skip failed ones)."""
+    unmatched = _episodes(source.with_suffix(".json"))
+    pairs = []
+    for episode in _episodes(replayed.with_suffix(".json")):
+        match = next((k for k, e in enumerate(unmatched)
+                      if e.get("reset_kwargs") == episode.get("reset_kwargs")), None)
+        if match is not None:
+            pairs.append((unmatched.pop(match), episode))
+    return pairs
+
+
 def _restore_first_states(source: Path, replayed: Path) -> None:
     """Copy step 0's env state from each source episode into its replayed counterpart.
 
     Replayed episodes are renumbered (a failed replay is skipped, workers' files are merged),
     so episodes are paired by their reset arguments, in order, not by trajectory name.
     """
-    unmatched = [(f"traj_{e['episode_id']}", e.get("reset_kwargs"))
-                 for e in _episodes(source.with_suffix(".json"))]
     with h5py.File(source, "r") as src, h5py.File(replayed, "r+") as dst:
-        for episode in _episodes(replayed.with_suffix(".json")):
-            match = next((k for k, (_, kwargs) in enumerate(unmatched)
-                          if kwargs == episode.get("reset_kwargs")), None)
-            if match is None:
-                continue
-            source_traj, _ = unmatched.pop(match)
+        for src_episode, episode in _pair_episodes(source, replayed):
+            source_traj = f"traj_{src_episode['episode_id']}"
             traj = f"traj_{episode['episode_id']}"
             if traj not in dst or "env_states" not in dst[traj] or source_traj not in src:
                 continue
@@ -54,6 +64,23 @@ def _restore_first_states(source: Path, replayed: Path) -> None:
                     node[0] = source_states[name][0]
 
 
+def carry_episode_metadata(source: Path, replayed: Path) -> int:
+    """Copy fields the replay dropped from each source episode into the replayed JSON.
+
+    Returns the number of episodes that received fields."""
+    meta_path = replayed.with_suffix(".json")
+    meta = json.loads(meta_path.read_text())
+    by_id = {e["episode_id"]: e for e in meta.get("episodes", [])}
+    updated = 0
+    for src_episode, episode in _pair_episodes(source, replayed):
+        missing = {k: v for k, v in src_episode.items() if k not in episode}
+        if missing:
+            by_id[episode["episode_id"]].update(missing)
+            updated += 1
+    meta_path.write_text(json.dumps(meta, indent=2))
+    return updated
+
+
 def main(argv: list[str] | None = None) -> None:
     import multiprocessing as mp
 
@@ -65,12 +92,16 @@ def main(argv: list[str] | None = None) -> None:
     mp.set_start_method("spawn", force=True)
     started = time.time()
     replay_trajectory.main(args)
-    # The same slip happens with --use-first-env-state, which shares that code path.
-    if (args.use_env_states or args.use_first_env_state) and args.save_traj:
-        source = Path(args.traj_path)
-        for replayed in source.parent.glob(f"{source.stem}.*.h5"):
-            if replayed.stat().st_mtime >= started:
-                _restore_first_states(source, replayed)
+    if not args.save_traj:
+        return
+    source = Path(args.traj_path)
+    for replayed in source.parent.glob(f"{source.stem}.*.h5"):
+        if replayed.stat().st_mtime < started:
+            continue
+        carry_episode_metadata(source, replayed)
+        # The same slip happens with --use-first-env-state, which shares that code path.
+        if args.use_env_states or args.use_first_env_state:
+            _restore_first_states(source, replayed)
 
 
 if __name__ == "__main__":

@@ -83,6 +83,9 @@ def test_maniskill_tools_read_the_demos(generated) -> None:
     assert result.returncode == 0, result.stderr[-2000:]
     replayed = list(out.glob("trajectory.state.pd_joint_pos.*.h5"))
     assert len(replayed) == 1, result.stdout[-2000:]
+    replayed_meta = json.loads(replayed[0].with_suffix(".json").read_text())
+    # The replay keeps the pipeline's annotations (ManiSkill's own replay drops them).
+    assert replayed_meta["episodes"][0]["fmb"] == meta["episodes"][0]["fmb"]
     with h5py.File(replayed[0]) as f:
         assert bool(f["traj_0"]["success"][-1])
         assert f["traj_0"]["obs"].shape[0] == meta["episodes"][0]["elapsed_steps"] + 1

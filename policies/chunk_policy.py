@@ -4,7 +4,9 @@ Per control step: the observation is pushed into the image and proprio histories
 asynchronous executor decides whether to infer a new chunk (from the newest observation) and
 returns the temporally ensembled 10-D action, which is converted to a ``pd_ee_pose`` action.
 The goal pose comes from a pluggable :class:`policies.common.goal.GoalProvider` (default: the
-privileged oracle, for the standalone low-level evaluation).
+privileged oracle, for the standalone low-level evaluation; the hierarchical system passes the
+keyframe policy's). A model trained with ``goal_source="instruction"`` (the flat LDP-only
+ablation) takes no goal provider: it reads the instruction's token ids from the observation.
 """
 
 from __future__ import annotations
@@ -36,7 +38,16 @@ class ChunkPolicy(Policy):
                  seed: int = 0) -> None:
         self.model = model.eval()
         self.execution = execution
-        self.goal_provider = goal_provider if goal_provider is not None else OracleGoalProvider()
+        self.goal_source = model.obs_cfg.goal_source
+        if self.goal_source == "instruction":
+            if goal_provider is not None:
+                raise ValueError(f"{name or model.policy_type} is conditioned on the "
+                                 f"instruction (goal_source='instruction') and takes no goal "
+                                 f"provider; goal providers feed pose-conditioned policies")
+            self.goal_provider: GoalProvider | None = None
+        else:
+            self.goal_provider = (goal_provider if goal_provider is not None
+                                  else OracleGoalProvider())
         self.name = name or model.policy_type
         self.seed = seed
         cfg = model.obs_cfg
@@ -52,7 +63,8 @@ class ChunkPolicy(Policy):
         if abs(base.control_dt - self.execution.control_dt) > 1e-9:
             self.executor.control_dt = base.control_dt
         self.root_pose = base.agent.robot.pose.raw_pose.detach().cpu().float()
-        self.goal_provider.reset(env)
+        if self.goal_provider is not None:
+            self.goal_provider.reset(env)
         for history in (*self.images.values(), self.proprio):
             history.reset()
         self.executor.reset()
@@ -72,10 +84,16 @@ class ChunkPolicy(Policy):
         extra = obs["extra"]
         self.proprio.push(proprio_from_obs(extra["tcp_pose"].cpu().float(),
                                            obs["agent"]["qpos"].cpu().float()))
-        goal = self.goal_provider(obs, step, self.grasp_commanded)
         batch = {f"image.{cam}": h.stacked() for cam, h in self.images.items()}
         batch["proprio"] = self.proprio.stacked()
-        batch["goal"] = pose_to_9d(goal.float())
+        if self.goal_provider is None:
+            if "instruction_tokens" not in extra:
+                raise ValueError(f"{self.name} is conditioned on the instruction: the "
+                                 f"observation needs extra['instruction_tokens']")
+            batch["instruction_tokens"] = extra["instruction_tokens"].cpu().long()
+        else:
+            goal = self.goal_provider(obs, step, self.grasp_commanded)
+            batch["goal"] = pose_to_9d(goal.float())
         return batch
 
     def _infer(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:

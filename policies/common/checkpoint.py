@@ -24,6 +24,16 @@ def save_checkpoint(path: Path, model: nn.Module, policy_type: str, config: dict
     tmp.replace(path)  # never leave a torn checkpoint behind
 
 
+def checkpoint_type(path: Path) -> str | None:
+    """The ``policy_type`` a file declares (None if it declares none), read cheaply: the
+    tensors are memory-mapped, not loaded, so callers can dispatch before the real load."""
+    try:
+        ckpt = torch.load(Path(path), map_location="cpu", weights_only=False, mmap=True)
+    except RuntimeError:  # not torch's zip format (e.g. a legacy pickle): load it fully
+        ckpt = torch.load(Path(path), map_location="cpu", weights_only=False)
+    return ckpt.get("policy_type") if isinstance(ckpt, dict) else None
+
+
 def read_checkpoint(path: Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():

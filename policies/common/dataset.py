@@ -9,7 +9,10 @@ of step ``t`` is chosen from):
 - action ``a_t``: the TCP pose ``action_offset`` steps later (the pose the controller is to
   reach) in the 10-D representation, with the recorded gripper command as a width;
 - proprio ``s_t``: the current TCP pose (10-D, with the measured finger opening) and qpos (9);
-- goal ``g_t``: the grasp keyframe pose while ``t < grasp step``, then the place pose (9-D).
+- goal ``g_t``: the grasp keyframe pose while ``t < grasp step``, then the place pose (9-D);
+- instruction tokens (only when asked for: the instruction-conditioned LDP-only ablation):
+  the recorded ``obs/extra/instruction_tokens`` (exactly what the env shows the policy at run
+  time), else the JSON's ``fmb.instruction`` string tokenized by ``fmb_tasks.language``.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ class Episode:
     goal: torch.Tensor  # (T + 1, 9)
     split: str = ""
     images: dict[str, torch.Tensor] = field(default_factory=dict)  # (T + 1, C, S, S) float16
+    instruction_tokens: torch.Tensor | None = None  # (MAX_TOKENS,) int64, constant per episode
 
     @property
     def length(self) -> int:
@@ -82,8 +86,10 @@ def demo_files(paths: list[Path] | Path) -> list[Path]:
 
 def load_episodes(paths: list[Path] | Path, action_offset: int = 1, cameras: tuple[str, ...] = (),
                   image_size: int = 128, use_depth: bool = True,
-                  splits: tuple[str, ...] | None = None) -> list[Episode]:
-    """All episodes of the given files/folders; images only for the named ``cameras``."""
+                  splits: tuple[str, ...] | None = None,
+                  instructions: bool = False) -> list[Episode]:
+    """All episodes of the given files/folders; images only for the named ``cameras``;
+    ``instructions``: also read each episode's instruction token ids (error if absent)."""
     if action_offset < 1:
         raise ValueError(f"action_offset must be >= 1 (a target ahead of the current pose), "
                          f"got {action_offset}")
@@ -100,7 +106,8 @@ def load_episodes(paths: list[Path] | Path, action_offset: int = 1, cameras: tup
                     continue
                 key = f"traj_{info['episode_id']}"
                 episodes.append(_read_episode(f[key], info, f"{path}:{key}", action_offset,
-                                              cameras, image_size, use_depth, split))
+                                              cameras, image_size, use_depth, split,
+                                              instructions))
     if not episodes:
         raise ValueError(f"no episodes (splits={splits}) in {paths}")
     return episodes
@@ -108,7 +115,7 @@ def load_episodes(paths: list[Path] | Path, action_offset: int = 1, cameras: tup
 
 def _read_episode(group: h5py.Group, info: dict, name: str, action_offset: int,
                   cameras: tuple[str, ...], image_size: int, use_depth: bool,
-                  split: str) -> Episode:
+                  split: str, instructions: bool = False) -> Episode:
     keyframes = _keyframes(info, name)
     obs = group.get("obs")
     if not isinstance(obs, h5py.Group) or "extra" not in obs or "tcp_pose" not in obs["extra"]:
@@ -133,8 +140,24 @@ def _read_episode(group: h5py.Group, info: dict, name: str, action_offset: int,
         rgb = torch.as_tensor(data["rgb"][:])
         depth = torch.as_tensor(data["depth"][:].astype(np.float32)) if use_depth else None
         images[cam] = preprocess_images(rgb, depth, image_size).half()
+    tokens = _instruction_tokens(obs, info, name) if instructions else None
     return Episode(name=name, actions=actions, proprio=proprio_from_obs(tcp, qpos), goal=goal,
-                   split=split, images=images)
+                   split=split, images=images, instruction_tokens=tokens)
+
+
+def _instruction_tokens(obs: h5py.Group, info: dict, name: str) -> torch.Tensor:
+    recorded = obs["extra"].get("instruction_tokens")
+    if recorded is not None:
+        # The instruction is fixed per episode; the first step's ids stand for all.
+        return torch.as_tensor(recorded[0], dtype=torch.int64)
+    text = info.get("fmb", {}).get("instruction")
+    if not text:
+        raise ValueError(f"{name} has neither obs/extra/instruction_tokens nor an "
+                         f"fmb.instruction string: the instruction-conditioned policy "
+                         f"(goal_source='instruction') needs one of them")
+    from fmb_tasks.language import tokenize
+
+    return torch.as_tensor(tokenize(text), dtype=torch.int64)
 
 
 def action_chunks(episodes: list[Episode], horizon: int) -> torch.Tensor:
@@ -182,6 +205,8 @@ class ChunkDataset(Dataset):
         prop_idx = torch.clamp(torch.arange(t - self.proprio_history + 1, t + 1), min=0)
         act_idx = torch.clamp(torch.arange(t, t + self.horizon), max=ep.length - 1)
         item = {"proprio": ep.proprio[prop_idx], "goal": ep.goal[t], "actions": ep.actions[act_idx]}
+        if ep.instruction_tokens is not None:
+            item["instruction_tokens"] = ep.instruction_tokens
         for cam, frames in ep.images.items():
             item[f"image.{cam}"] = frames[img_idx].float()
         return item

@@ -1,5 +1,11 @@
 """The shared conditioning of LDP and DP: image history per camera (one ResNet-18-GN each),
-proprioceptive history and goal pose, normalized and concatenated into one global vector."""
+proprioceptive history and the goal, normalized and concatenated into one global vector.
+
+The goal is either the keyframe pose (``goal_source="keyframe"``: the hierarchical system,
+where the high-level policy or the oracle supplies it) or the language instruction
+(``goal_source="instruction"``: the flat "LDP-only" ablation of the paper's Table III, a
+learned embedding of the instruction's token ids, since no pretrained text encoder can be
+downloaded here)."""
 
 from __future__ import annotations
 
@@ -13,6 +19,7 @@ from policies.common.normalize import Normalizer
 from policies.common.vision import ResNet18GN
 
 CAMERAS = ("front_camera", "hand_camera")
+GOAL_SOURCES = ("keyframe", "instruction")
 
 
 @dataclass
@@ -25,14 +32,50 @@ class ObsConfig:
     vision_width: int = 64  # ResNet-18 base width (64 = standard)
     vision_feature_dim: int = 512
     num_keypoints: int = 32
+    # What the policy is told to do: the keyframe goal pose, or the instruction (LDP-only).
+    goal_source: str = "keyframe"
+    instruction_dim: int = 64  # width of the pooled instruction embedding
 
     def validate(self) -> None:
+        if self.goal_source not in GOAL_SOURCES:
+            raise ValueError(f"goal_source {self.goal_source!r} invalid; valid: "
+                             f"{list(GOAL_SOURCES)}")
         unknown = [c for c in self.cameras if c not in CAMERAS]
         if unknown or not self.cameras:
             raise ValueError(f"cameras {list(self.cameras)} invalid; valid: {list(CAMERAS)}")
-        for name in ("image_size", "n_obs_steps", "proprio_history", "vision_width"):
+        for name in ("image_size", "n_obs_steps", "proprio_history", "vision_width",
+                     "instruction_dim"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+class InstructionEncoder(nn.Module):
+    """Token embeddings plus learned positions, mean-pooled over the non-padding tokens, then
+    an MLP. Positions keep some word order ("put the ... on the red platform"); the
+    vocabulary is closed (fmb_tasks.language), so the embedding table covers every word."""
+
+    def __init__(self, dim: int) -> None:
+        # Imported here: the fmb_tasks package registers the ManiSkill envs on import, which
+        # the pose-conditioned models (and bench_inference) need not pay for.
+        from fmb_tasks.language import MAX_TOKENS, PAD_ID, vocabulary
+
+        super().__init__()
+        self.dim, self.max_tokens, self.pad_id = dim, MAX_TOKENS, PAD_ID
+        self.embed = nn.Embedding(len(vocabulary()), dim, padding_idx=PAD_ID)
+        self.pos = nn.Parameter(torch.zeros(MAX_TOKENS, dim))
+        nn.init.normal_(self.pos, std=0.02)
+        self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.Mish(), nn.Linear(dim, dim))
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        tokens = tokens.long()
+        if tokens.dim() != 2 or tokens.shape[1] > self.max_tokens:
+            raise ValueError(f"instruction_tokens must be (B, <= {self.max_tokens}), got "
+                             f"{tuple(tokens.shape)}")
+        mask = (tokens != self.pad_id).unsqueeze(-1).float()
+        x = self.embed(tokens) + self.pos[: tokens.shape[1]]
+        # An empty instruction pools to zeros rather than dividing by zero.
+        pooled = (x * mask).sum(1) / mask.sum(1).clamp(min=1.0)
+        return self.mlp(pooled)
 
 
 class ObsEncoder(nn.Module):
@@ -45,9 +88,14 @@ class ObsEncoder(nn.Module):
             cam: ResNet18GN(channels, cfg.vision_width, cfg.vision_feature_dim, cfg.num_keypoints)
             for cam in cfg.cameras})
         self.proprio_norm = Normalizer(PROPRIO_DIM)
+        # Kept in both modes (fitted from the demos' goals either way) so that checkpoints of
+        # the two variants share one state-dict layout apart from the instruction encoder.
         self.goal_norm = Normalizer(GOAL_DIM)
+        self.instruction = (InstructionEncoder(cfg.instruction_dim)
+                            if cfg.goal_source == "instruction" else None)
+        goal_dim = cfg.instruction_dim if self.instruction is not None else GOAL_DIM
         self.out_dim = (len(cfg.cameras) * cfg.n_obs_steps * cfg.vision_feature_dim
-                        + cfg.proprio_history * PROPRIO_DIM + GOAL_DIM)
+                        + cfg.proprio_history * PROPRIO_DIM + goal_dim)
 
     def fit(self, proprio: torch.Tensor, goal: torch.Tensor) -> None:
         self.proprio_norm.fit(proprio)
@@ -60,5 +108,12 @@ class ObsEncoder(nn.Module):
             b, n = images.shape[:2]
             feats.append(net(images.flatten(0, 1)).reshape(b, n * net.feature_dim))
         feats.append(self.proprio_norm.normalize(batch["proprio"]).flatten(1))
-        feats.append(self.goal_norm.normalize(batch["goal"]))
+        if self.instruction is None:
+            feats.append(self.goal_norm.normalize(batch["goal"]))
+        else:
+            if "instruction_tokens" not in batch:
+                raise ValueError("this policy is conditioned on the instruction "
+                                 "(goal_source='instruction'): the batch needs "
+                                 "'instruction_tokens' (B, L) token ids")
+            feats.append(self.instruction(batch["instruction_tokens"].to(feats[-1].device)))
         return torch.cat(feats, dim=-1)

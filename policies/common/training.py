@@ -189,7 +189,8 @@ def train_policy(model, cfg, data: list[Path], run: RunConfig,
     seed_everything(tc.seed)
     obs = cfg.obs
     episodes = load_episodes(data, action_offset=model.action_offset, cameras=obs.cameras,
-                             image_size=obs.image_size, use_depth=obs.use_depth)
+                             image_size=obs.image_size, use_depth=obs.use_depth,
+                             instructions=obs.goal_source == "instruction")
     train_eps, _ = split_episodes(episodes, tc.val_fraction, tc.seed)
     resuming = run.resume and (Path(run.out) / "last.pt").is_file()
     if not resuming:

@@ -1,0 +1,285 @@
+"""The hierarchical policy (keyframe goals behind the LDP/DP low level) and the flat,
+instruction-conditioned LDP-only baseline, with tiny untrained checkpoints on a real env."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+import gymnasium as gym
+import pytest
+import torch
+import tyro
+from lowlevel_tiny import OBS, SENSOR_SIZE, dp_config, ldp_config, vae_config
+
+import fmb_tasks  # noqa: F401
+from fmb_tasks.language import tokenize
+from policies.base import make_policy
+from policies.chunk_policy import ChunkPolicy
+from policies.common.action_repr import GRIP, GRIPPER_OPEN_WIDTH, pose_to_9d
+from policies.common.checkpoint import config_dict, read_checkpoint, save_checkpoint
+from policies.common.dataset import ChunkDataset, action_chunks, load_episodes
+from policies.dp.modeling_dp import DiffusionPolicy
+from policies.hierarchical import (
+    HierarchicalPolicy,
+    KeyframeGoalProvider,
+    read_hierarchical_spec,
+    save_hierarchical_spec,
+)
+from policies.keyframe.configuration_keyframe import get_config
+from policies.keyframe.modeling_keyframe import KeyframePolicy
+from policies.keyframe.training import save_checkpoint as save_keyframe_checkpoint
+from policies.ldp.modeling_ldp import LatentDiffusionPolicy
+
+# The keyframe cpu preset shrunk to a few ms per prediction (as in test_keyframe_policy).
+KEYFRAME_TINY = get_config("cpu").replace(image_size=16, patch_size=4, dim=32, heads=2,
+                                          layers_per_view=1, layers_joint=1,
+                                          decoder_channels=8, head_hidden=32)
+# Synchronous, no ensemble, no latency: the action of a step is the first action of the chunk
+# inferred from that step's observation, so a test can dictate the gripper command.
+EXECUTION = {"ensemble": False, "latency_s": 0.0}
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    # The CI machine has two loaded cores: a second intra-op thread only adds contention.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def episodes(demo_file):
+    return load_episodes(demo_file, action_offset=3, cameras=OBS.cameras,
+                         image_size=OBS.image_size, use_depth=True, instructions=True)
+
+
+def _low_level(kind: str, episodes, goal_source: str = "keyframe"):
+    torch.manual_seed(0)
+    if kind == "ldp":
+        cfg = ldp_config()
+        cfg = replace(cfg, obs=replace(cfg.obs, goal_source=goal_source))
+        model = LatentDiffusionPolicy(cfg, vae_config())
+        model.vae.action_norm.fit(action_chunks(episodes, 32))  # an untrained VAE suffices
+    else:
+        cfg = dp_config()
+        model = DiffusionPolicy(replace(cfg, obs=replace(cfg.obs, goal_source=goal_source)))
+    model.fit(episodes)
+    return model
+
+
+def _save_low_level(model, path: Path) -> Path:
+    configs = {"policy": model.cfg}
+    if model.policy_type == "ldp":
+        configs["vae"] = model.vae_cfg
+    save_checkpoint(path, model, model.policy_type, config_dict(**configs))
+    return path
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory, episodes) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("hier")
+    torch.manual_seed(0)
+    paths = {"keyframe": save_keyframe_checkpoint(out / "keyframe.pt",
+                                                  KeyframePolicy(KEYFRAME_TINY))}
+    for kind in ("ldp", "dp"):
+        paths[kind] = _save_low_level(_low_level(kind, episodes), out / f"{kind}.pt")
+    paths["ldp_only"] = _save_low_level(_low_level("ldp", episodes, "instruction"),
+                                        out / "ldp_only.pt")
+    paths["spec"] = save_hierarchical_spec(out / "specs" / "hier_ldp.pt", paths["keyframe"],
+                                           paths["ldp"], **EXECUTION)
+    return paths
+
+
+@pytest.fixture(scope="module")
+def env():
+    env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode="rgbd",
+                   control_mode="pd_ee_pose", fluid=False,
+                   sensor_configs={"width": SENSOR_SIZE, "height": SENSOR_SIZE})
+    yield env
+    env.close()
+
+
+class CountingPredictor:
+    """Wraps a keyframe predictor and records the phase of every query."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.phases = inner, []
+
+    def predict(self, obs, phase: str):
+        self.phases.append(phase)
+        return self.inner.predict(obs, phase)
+
+
+class FakePredictor:
+    """Poses that encode the phase and the query count: x = phase id, y = query index."""
+
+    def __init__(self, num_envs: int) -> None:
+        self.num_envs, self.calls = num_envs, []
+
+    def predict(self, obs, phase: str):
+        self.calls.append(phase)
+        pose = torch.zeros(self.num_envs, 7)
+        pose[:, 0] = float(phase == "after_grasp")
+        pose[:, 1] = float(len(self.calls))
+        pose[:, 3] = 1.0
+        return SimpleNamespace(pose=lambda: pose)
+
+
+def test_provider_queries_once_per_phase_and_env():
+    predictor = FakePredictor(num_envs=2)
+    provider = KeyframeGoalProvider(predictor)
+    provider.reset(SimpleNamespace(unwrapped=SimpleNamespace(num_envs=2)))
+    closed = [[False, False], [False, False], [True, False], [True, False], [True, True],
+              [True, True]]
+    goals = [provider({}, step, torch.tensor(c)) for step, c in enumerate(closed)]
+    # Grasp for both at step 0; place for env 0 at step 2, for env 1 at step 4.
+    assert predictor.calls == ["before_grasp", "after_grasp", "after_grasp"]
+    assert provider.queries == [(0, "before_grasp"), (2, "after_grasp"), (4, "after_grasp")]
+    assert [g[0, :2].tolist() for g in goals] == [[0, 1], [0, 1], [1, 2], [1, 2], [1, 2], [1, 2]]
+    assert [g[1, :2].tolist() for g in goals] == [[0, 1], [0, 1], [0, 1], [0, 1], [1, 3], [1, 3]]
+    assert provider.phase.tolist() == [1, 1]
+    provider.reset(SimpleNamespace(unwrapped=SimpleNamespace(num_envs=2)))
+    provider({}, 0, torch.tensor([False, False]))
+    assert predictor.calls[-1] == "before_grasp" and len(provider.queries) == 1
+    with pytest.raises(ValueError, match="reset"):
+        provider({}, 1, torch.tensor([False]))
+
+
+def test_hierarchical_policy_in_the_env_switches_goal_after_the_close(checkpoints, env):
+    policy = make_policy(str(checkpoints["spec"]))
+    assert isinstance(policy, HierarchicalPolicy) and policy.control_mode == "pd_ee_pose"
+    assert not policy.low_level.execution.ensemble  # the spec's execution overrides
+    counter = CountingPredictor(policy.goal_provider.predictor)
+    policy.goal_provider.predictor = counter
+    model = policy.low_level.model
+    predict_chunk, goals = model.predict_chunk, []
+
+    def closing_after_two(batch, **kwargs):
+        # Stands in for a trained low level that closes the gripper at step 2 (an untrained
+        # one opens or closes it at random).
+        goals.append(batch["goal"].clone())
+        chunk = predict_chunk(batch, **kwargs)
+        chunk[..., GRIP] = 0.0 if len(goals) > 2 else GRIPPER_OPEN_WIDTH
+        return chunk
+
+    model.predict_chunk = closing_after_two
+    obs, _ = env.reset(seed=0, options={"config_index": 0})
+    policy.reset(env)
+    for step in range(5):
+        action = policy.act(obs, step)
+        assert action.shape == (1, 7) and torch.isfinite(action).all()
+        if step < 4:
+            obs, *_ = env.step(action)
+    assert counter.phases == ["before_grasp", "after_grasp"]
+    assert policy.goal_provider.queries == [(0, "before_grasp"), (3, "after_grasp")]
+    grasp, place = (pose_to_9d(policy.goal_provider.goals[:, k]) for k in (0, 1))
+    assert not torch.allclose(grasp, place)
+    for step, goal in enumerate(goals):
+        torch.testing.assert_close(goal, grasp if step < 3 else place)
+    # A new episode asks for a new grasp pose.
+    policy.reset(env)
+    policy.act(obs, 0)
+    assert counter.phases == ["before_grasp", "after_grasp", "before_grasp"]
+
+
+def test_make_policy_loads_both_hierarchies_and_rejects_bad_specs(checkpoints, env, tmp_path):
+    spec_dp = save_hierarchical_spec(tmp_path / "hier_dp.pt", checkpoints["keyframe"],
+                                     checkpoints["dp"])
+    stored = read_hierarchical_spec(spec_dp)
+    assert stored["low_level"].resolve() == checkpoints["dp"].resolve()
+    policy = make_policy(str(spec_dp), **EXECUTION)
+    assert policy.low_level.model.policy_type == "dp" and not policy.low_level.execution.ensemble
+    obs, _ = env.reset(seed=0, options={"config_index": 0})
+    policy.reset(env)
+    assert policy.act(obs, 0).shape == (1, 7)
+
+    with pytest.raises(ValueError, match="keyframe .*high-level.*make_hierarchical"):
+        make_policy(str(checkpoints["keyframe"]))
+    with pytest.raises(ValueError, match="high level must be a 'keyframe'"):  # roles swapped
+        save_hierarchical_spec(tmp_path / "x.pt", checkpoints["ldp"], checkpoints["keyframe"])
+    with pytest.raises(ValueError, match=r"valid low levels: \['ldp', 'dp'\]"):
+        save_hierarchical_spec(tmp_path / "x.pt", checkpoints["keyframe"],
+                               checkpoints["keyframe"])
+    with pytest.raises(ValueError, match="goal_source='keyframe'"):
+        save_hierarchical_spec(tmp_path / "x.pt", checkpoints["keyframe"],
+                               checkpoints["ldp_only"])
+    with pytest.raises(ValueError, match="valid: .*'ensemble'"):
+        save_hierarchical_spec(tmp_path / "x.pt", checkpoints["keyframe"], checkpoints["ldp"],
+                               ensemble_typo=False)
+    torch.save({"policy_type": "hierarchical", "keyframe": "k.pt"}, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match=r"missing keys \['low_level'\].*valid keys"):
+        make_policy(str(tmp_path / "bad.pt"))
+    (tmp_path / "garbage.pt").write_text("not a checkpoint")
+    with pytest.raises(ValueError, match="not a hierarchical spec"):
+        read_hierarchical_spec(tmp_path / "garbage.pt")
+    torch.save({"policy_type": "rvt"}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="runnable checkpoint types: ldp, dp, hierarchical"):
+        make_policy(str(tmp_path / "other.pt"))
+    with pytest.raises(ValueError, match="goal_provider"):
+        make_policy(str(spec_dp), goal_provider=None)
+    with pytest.raises(FileNotFoundError):
+        save_hierarchical_spec(tmp_path / "x.pt", tmp_path / "nope.pt", checkpoints["ldp"])
+
+
+def test_ldp_only_is_conditioned_on_the_instruction(checkpoints, episodes, env):
+    model = _low_level("ldp", episodes, "instruction")
+    data = ChunkDataset(episodes, model.horizon, OBS.n_obs_steps, OBS.proprio_history)
+    batch = torch.utils.data.default_collate([data[0], data[40]])
+    del batch["goal"]  # the flat baseline never sees a goal pose
+    other = tokenize("place the red mug on the blue platform carefully")
+    assert not torch.equal(batch["instruction_tokens"][0], torch.as_tensor(other))
+    swapped = {**batch, "instruction_tokens": torch.as_tensor(other).expand(2, -1)}
+    with torch.no_grad():
+        cond, cond_other = model.obs_encoder(batch), model.obs_encoder(swapped)
+    assert not torch.allclose(cond, cond_other)
+    chunks = [model.predict_chunk(b, generator=torch.Generator().manual_seed(0))
+              for b in (batch, swapped)]
+    assert not torch.allclose(*chunks)
+
+    # Through the policy interface: tokens come from the observation, no goal provider.
+    policy = make_policy(str(checkpoints["ldp_only"]), **EXECUTION)
+    assert isinstance(policy, ChunkPolicy) and policy.goal_provider is None
+    obs, _ = env.reset(seed=0, options={"config_index": 0})
+    policy.reset(env)
+    assert policy.act(obs, 0).shape == (1, 7)
+    with pytest.raises(ValueError, match="takes no goal provider"):
+        make_policy(str(checkpoints["ldp_only"]), goal_provider=KeyframeGoalProvider(None))
+
+
+@pytest.fixture
+def train_ldp_script(monkeypatch):
+    """scripts/train_ldp.py as a module (scripts/ is not a package); in-process, because a
+    subprocess would pay the simulator's import time again."""
+    spec = importlib.util.spec_from_file_location("fmb_train_ldp", REPO / "scripts/train_ldp.py")
+    module = importlib.util.module_from_spec(spec)
+    # dataclasses resolve the Args annotations through sys.modules.
+    monkeypatch.setitem(sys.modules, spec.name, module)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_ldp_only_trains_with_the_cli_flag(demo_file, episodes, tmp_path, train_ldp_script):
+    script = train_ldp_script
+    vae = LatentDiffusionPolicy(ldp_config(), vae_config()).vae
+    vae.action_norm.fit(action_chunks(episodes, vae.cfg.horizon))  # untrained, but usable
+    save_checkpoint(tmp_path / "vae.pt", vae, "vae", config_dict(vae=vae.cfg))
+    args = tyro.cli(script.Args, default=script.Args(ldp=ldp_config()), args=[
+        "--data", str(demo_file), "--vae", str(tmp_path / "vae.pt"),
+        "--ldp.obs.goal-source", "instruction", "--ldp.train.batch-size", "4",
+        "--run.out", str(tmp_path / "run"), "--run.max-steps", "2"])
+    assert args.ldp.obs.goal_source == "instruction"
+    script.main(args)
+    ckpt = read_checkpoint(tmp_path / "run" / "last.pt")
+    assert ckpt["step"] == 2 and ckpt["config"]["policy"]["obs"]["goal_source"] == "instruction"
+    assert "obs_encoder.instruction.embed.weight" in ckpt["model"]
+    losses = [json.loads(line)["train/loss"]
+              for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert len(losses) == 2 and all(math.isfinite(v) for v in losses)

@@ -10,6 +10,7 @@ downloaded here)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 from torch import nn
@@ -33,7 +34,7 @@ class ObsConfig:
     vision_feature_dim: int = 512
     num_keypoints: int = 32
     # What the policy is told to do: the keyframe goal pose, or the instruction (LDP-only).
-    goal_source: str = "keyframe"
+    goal_source: Literal["keyframe", "instruction"] = "keyframe"
     instruction_dim: int = 64  # width of the pooled instruction embedding
 
     def validate(self) -> None:

@@ -1,5 +1,6 @@
 """The hierarchical policy (keyframe goals behind the LDP/DP low level) and the flat,
-instruction-conditioned LDP-only baseline, with tiny untrained checkpoints on a real env."""
+instruction-conditioned LDP-only baseline, with tiny untrained checkpoints on the env's
+recorded rgbd observations."""
 
 from __future__ import annotations
 
@@ -11,18 +12,20 @@ from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
-import gymnasium as gym
+import h5py
+import numpy as np
 import pytest
 import torch
 import tyro
-from lowlevel_tiny import OBS, SENSOR_SIZE, dp_config, ldp_config, vae_config
+from lowlevel_tiny import OBS, dp_config, ldp_config, vae_config
 
-import fmb_tasks  # noqa: F401
+from fmb_tasks.envs.scene_builder import ROBOT_BASE_POSE
 from fmb_tasks.language import tokenize
 from policies.base import make_policy
 from policies.chunk_policy import ChunkPolicy
 from policies.common.action_repr import GRIP, GRIPPER_OPEN_WIDTH, pose_to_9d
 from policies.common.checkpoint import config_dict, read_checkpoint, save_checkpoint
+from policies.common.config import ExecutionConfig
 from policies.common.dataset import ChunkDataset, action_chunks, load_episodes
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.hierarchical import (
@@ -98,13 +101,37 @@ def checkpoints(tmp_path_factory, episodes) -> dict[str, Path]:
     return paths
 
 
+class RecordedEpisode:
+    """The demo's recorded observations (rgbd, no liquid, small sensors: exactly what the env
+    gave the scripted policy), replayed step by step, and a stand-in for the env where the
+    policies read it at reset (env count, control period, robot root pose, episode seed).
+    A live env would cost 15-40 s here, nearly all of it its first render of a new scene."""
+
+    def __init__(self, h5_path: Path) -> None:
+        with h5py.File(h5_path) as f:
+            self.frames = _read_group(f["traj_0"]["obs"])
+        root = torch.tensor([[*ROBOT_BASE_POSE.p, *ROBOT_BASE_POSE.q]], dtype=torch.float32)
+        self.unwrapped = SimpleNamespace(
+            num_envs=1, control_dt=ExecutionConfig().control_dt,
+            _episode_seed=np.zeros(1, dtype=np.int64),
+            agent=SimpleNamespace(robot=SimpleNamespace(pose=SimpleNamespace(raw_pose=root))))
+
+    def obs(self, step: int) -> dict:
+        """The batched (num_envs = 1) observation of ``step``, as the env returns it."""
+        def pick(tree):
+            return ({k: pick(v) for k, v in tree.items()} if isinstance(tree, dict)
+                    else tree[step:step + 1])
+        return pick(self.frames)
+
+
+def _read_group(group: h5py.Group) -> dict:
+    return {k: _read_group(v) if isinstance(v, h5py.Group) else torch.as_tensor(v[:])
+            for k, v in group.items()}
+
+
 @pytest.fixture(scope="module")
-def env():
-    env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode="rgbd",
-                   control_mode="pd_ee_pose", fluid=False,
-                   sensor_configs={"width": SENSOR_SIZE, "height": SENSOR_SIZE})
-    yield env
-    env.close()
+def env(demo_file) -> RecordedEpisode:
+    return RecordedEpisode(demo_file)
 
 
 class CountingPredictor:
@@ -153,7 +180,7 @@ def test_provider_queries_once_per_phase_and_env():
         provider({}, 1, torch.tensor([False]))
 
 
-def test_hierarchical_policy_in_the_env_switches_goal_after_the_close(checkpoints, env):
+def test_hierarchical_policy_switches_goal_after_the_close(checkpoints, env):
     policy = make_policy(str(checkpoints["spec"]))
     assert isinstance(policy, HierarchicalPolicy) and policy.control_mode == "pd_ee_pose"
     assert not policy.low_level.execution.ensemble  # the spec's execution overrides
@@ -162,31 +189,28 @@ def test_hierarchical_policy_in_the_env_switches_goal_after_the_close(checkpoint
     model = policy.low_level.model
     predict_chunk, goals = model.predict_chunk, []
 
-    def closing_after_two(batch, **kwargs):
-        # Stands in for a trained low level that closes the gripper at step 2 (an untrained
+    def closing_at_step_one(batch, **kwargs):
+        # Stands in for a trained low level that closes the gripper at step 1 (an untrained
         # one opens or closes it at random).
         goals.append(batch["goal"].clone())
         chunk = predict_chunk(batch, **kwargs)
-        chunk[..., GRIP] = 0.0 if len(goals) > 2 else GRIPPER_OPEN_WIDTH
+        chunk[..., GRIP] = 0.0 if len(goals) > 1 else GRIPPER_OPEN_WIDTH
         return chunk
 
-    model.predict_chunk = closing_after_two
-    obs, _ = env.reset(seed=0, options={"config_index": 0})
+    model.predict_chunk = closing_at_step_one
     policy.reset(env)
-    for step in range(5):
-        action = policy.act(obs, step)
+    for step in range(4):
+        action = policy.act(env.obs(step), step)
         assert action.shape == (1, 7) and torch.isfinite(action).all()
-        if step < 4:
-            obs, *_ = env.step(action)
     assert counter.phases == ["before_grasp", "after_grasp"]
-    assert policy.goal_provider.queries == [(0, "before_grasp"), (3, "after_grasp")]
+    assert policy.goal_provider.queries == [(0, "before_grasp"), (2, "after_grasp")]
     grasp, place = (pose_to_9d(policy.goal_provider.goals[:, k]) for k in (0, 1))
     assert not torch.allclose(grasp, place)
     for step, goal in enumerate(goals):
-        torch.testing.assert_close(goal, grasp if step < 3 else place)
+        torch.testing.assert_close(goal, grasp if step < 2 else place)
     # A new episode asks for a new grasp pose.
     policy.reset(env)
-    policy.act(obs, 0)
+    policy.act(env.obs(0), 0)
     assert counter.phases == ["before_grasp", "after_grasp", "before_grasp"]
 
 
@@ -197,9 +221,8 @@ def test_make_policy_loads_both_hierarchies_and_rejects_bad_specs(checkpoints, e
     assert stored["low_level"].resolve() == checkpoints["dp"].resolve()
     policy = make_policy(str(spec_dp), **EXECUTION)
     assert policy.low_level.model.policy_type == "dp" and not policy.low_level.execution.ensemble
-    obs, _ = env.reset(seed=0, options={"config_index": 0})
     policy.reset(env)
-    assert policy.act(obs, 0).shape == (1, 7)
+    assert policy.act(env.obs(0), 0).shape == (1, 7)
 
     with pytest.raises(ValueError, match="keyframe .*high-level.*make_hierarchical"):
         make_policy(str(checkpoints["keyframe"]))
@@ -247,9 +270,8 @@ def test_ldp_only_is_conditioned_on_the_instruction(checkpoints, episodes, env):
     # Through the policy interface: tokens come from the observation, no goal provider.
     policy = make_policy(str(checkpoints["ldp_only"]), **EXECUTION)
     assert isinstance(policy, ChunkPolicy) and policy.goal_provider is None
-    obs, _ = env.reset(seed=0, options={"config_index": 0})
     policy.reset(env)
-    assert policy.act(obs, 0).shape == (1, 7)
+    assert policy.act(env.obs(0), 0).shape == (1, 7)
     with pytest.raises(ValueError, match="takes no goal provider"):
         make_policy(str(checkpoints["ldp_only"]), goal_provider=KeyframeGoalProvider(None))
 

@@ -96,6 +96,17 @@ def test_sampler_returns_antipodal_pairs_on_a_known_cylinder() -> None:
     assert np.ptp([g.approach[2] for g in kept]) > 1.0
 
 
+def test_sampler_proposes_on_the_widest_cup_the_gripper_can_open_around() -> None:
+    # 7.6 cm across (the held-out split's widest cans) in the Panda's 8 cm opening.
+    radius = 0.038
+    theta, z = np.meshgrid(np.linspace(0, 2 * np.pi, 96, endpoint=False),
+                           np.linspace(0.01, 0.09, 20), indexing="ij")
+    radial = np.stack([np.cos(theta), np.sin(theta), np.zeros_like(theta)], -1).reshape(-1, 3)
+    points = radius * radial + np.stack([0 * theta, 0 * theta, z], -1).reshape(-1, 3)
+    grasps = sample_antipodal_grasps(points, radial, np.random.default_rng(0))
+    assert grasps and all(g.width == pytest.approx(2 * radius, abs=0.003) for g in grasps)
+
+
 def test_sampler_finds_nothing_on_a_flat_wall() -> None:
     xs, zs = np.meshgrid(np.linspace(0, 0.2, 30), np.linspace(0, 0.2, 30))
     plane = np.stack([xs.ravel(), np.zeros(xs.size), zs.ravel()], -1)

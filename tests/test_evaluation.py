@@ -58,8 +58,11 @@ def test_policy_lookup_errors_name_the_choices(tmp_path):
         make_policy(str(tmp_path / "missing.pt"))
     import torch
 
+    torch.save({"policy_type": "pi05"}, tmp_path / "pi05.pt")
+    with pytest.raises(ValueError, match="runnable checkpoint types: ldp, dp, hierarchical"):
+        make_policy(str(tmp_path / "pi05.pt"))
     torch.save({"policy_type": "hierarchical"}, tmp_path / "hier.pt")
-    with pytest.raises(ValueError, match="'vae', 'ldp', 'dp'"):
+    with pytest.raises(ValueError, match="missing keys"):
         make_policy(str(tmp_path / "hier.pt"))
     torch.save({"policy_type": "ldp"}, tmp_path / "ldp.pt")
     with pytest.raises(ValueError, match="incomplete"):

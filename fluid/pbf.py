@@ -188,8 +188,15 @@ class PBFFluid:
         self.n_table = 64
         psi_w, psi_g = wall_tables(s, h, s0, self.n_table)
         self.max_nb = 64
-        self.cell_size = 0.5 * self.h  # along x (keys are row-contiguous in x)
-        self.cell_yz = self.h  # along y and z: fewer (y, z) rows to visit per particle
+        # Verlet candidate lists: every same-env particle within h + skin at the last rebuild.
+        # While no particle has moved more than skin / 2 since (in the world or, when the whole
+        # env is in its cup, in the cup frame), they hold every pair within h, so a substep
+        # only filters them instead of searching the grid.
+        self.skin = 0.25 * self.h
+        self.reach = self.h + self.skin
+        self.max_vb = 128
+        self.cell_size = 0.5 * self.reach  # along x (keys are row-contiguous in x)
+        self.cell_yz = self.reach  # along y and z: fewer (y, z) rows to visit per particle
         self.row_w = 16  # x cells per hash row (power of two)
         self.table_size = 1 << max(12, int(math.ceil(math.log2(max(8 * self.N, 2)))))
         self.max_boxes = int(max_boxes)
@@ -232,6 +239,15 @@ class PBFFluid:
         self.scell = ti.Vector.field(3, ti.i32, N)
         self.nbc = ti.field(ti.i32, N)
         self.nb = ti.field(ti.i32, (N, self.max_nb))
+        self.vbc = ti.field(ti.i32, N)
+        self.vb = ti.field(ti.i32, (N, self.max_vb))
+        self.pbw = ti.Vector.field(3, ti.f32, N)  # world position at the last list rebuild
+        self.pbl = ti.Vector.field(3, ti.f32, N)  # same in the cup frame
+        self.moved_w = ti.field(ti.i32, E)  # a particle moved > skin/2 in the world frame
+        self.moved_c = ti.field(ti.i32, E)  # ... in the cup frame (or one is not in the cup)
+        self.force_rebuild = ti.field(ti.i32, E)
+        self.rebuild = ti.field(ti.i32, E)
+        self.any_rebuild = ti.field(ti.i32, ())
         self.count = ti.field(ti.i32, T)
         self.start = ti.field(ti.i32, T + 1)
         self.cursor = ti.field(ti.i32, T)
@@ -496,7 +512,8 @@ class PBFFluid:
     def _substep(self, s: ti.i32, dt: ti.f32):
         P = ti.static(self.P)
         inv_c = ti.Vector([1.0 / self.cell_size, 1.0 / self.cell_yz, 1.0 / self.cell_yz])
-        # ---- 1. predict + project + cell key
+        # ---- 1. predict + project + cell key; has anything moved far since the last rebuild?
+        half_skin2 = ti.static((0.5 * self.skin) ** 2)
         for i in range(self.N):
             st = self.state[i]
             e = i // P
@@ -515,31 +532,52 @@ class PBFFluid:
                 c = ti.cast(ti.floor(p * inv_c), ti.i32)
                 self.cell[i] = c
                 self.key[i] = self.hash_key(c, e)
-        # ---- 2. counting sort into hashed cells
+                dw = p - self.pbw[i]
+                if dw.dot(dw) > half_skin2:
+                    self.moved_w[e] = 1  # benign race: every writer stores the same value
+                if st != IN_CUP:
+                    self.moved_c[e] = 1
+                else:
+                    dl = self.to_local(p, e, s + 1) - self.pbl[i]
+                    if dl.dot(dl) > half_skin2:
+                        self.moved_c[e] = 1
+        # ---- 2. which envs rebuild their candidate lists; counting sort into hashed cells
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            any_rb = 0
+            for e in range(self.num_envs):
+                rb = self.force_rebuild[e] | (self.moved_w[e] & self.moved_c[e])
+                self.rebuild[e] = rb
+                any_rb |= rb
+                self.force_rebuild[e] = 0
+                self.moved_w[e] = 0
+                self.moved_c[e] = 0
+            self.any_rebuild[None] = any_rb
         if ti.static(self.is_cpu):
             # Serial on CPU: cheap at these sizes and makes neighbour order (so every float sum)
             # deterministic run to run.
             ti.loop_config(serialize=True)
             for _ in range(1):
-                for i in range(self.N):
-                    k = self.key[i]
-                    if k >= 0:
-                        self.count[k] += 1
-                acc = 0
-                for c in range(self.table_size):
-                    self.start[c] = acc
-                    self.cursor[c] = acc
-                    acc += self.count[c]
-                    self.count[c] = 0
-                self.start[self.table_size] = acc
-                for i in range(self.N):
-                    k = self.key[i]
-                    if k >= 0:
-                        c = self.cursor[k]
-                        self.sorted[c] = i
-                        self.spos[c] = self.pA[i]
-                        self.scell[c] = self.cell[i]
-                        self.cursor[k] += 1
+                if self.any_rebuild[None]:
+                    for i in range(self.N):
+                        k = self.key[i]
+                        if k >= 0:
+                            self.count[k] += 1
+                    acc = 0
+                    for c in range(self.table_size):
+                        self.start[c] = acc
+                        self.cursor[c] = acc
+                        acc += self.count[c]
+                        self.count[c] = 0
+                    self.start[self.table_size] = acc
+                    for i in range(self.N):
+                        k = self.key[i]
+                        if k >= 0:
+                            c = self.cursor[k]
+                            self.sorted[c] = i
+                            self.spos[c] = self.pA[i]
+                            self.scell[c] = self.cell[i]
+                            self.cursor[k] += 1
         else:
             for i in range(self.N):
                 k = self.key[i]
@@ -570,45 +608,34 @@ class PBFFluid:
                     self.sorted[idx] = i
                     self.spos[idx] = self.pA[i]
                     self.scell[idx] = self.cell[i]
-        # ---- 3. neighbour lists + first lambda
+        # ---- 3. candidate lists of the rebuilt envs.  Its own loop: fused with the next one,
+        #         LLVM compiled both into code 2-3x slower than the two loops apart (measured).
+        for i in range(self.N):
+            st = self.state[i]
+            e = i // P
+            if self.rebuild[e] and st != INACTIVE:
+                self.pbw[i] = self.pA[i]
+                self.pbl[i] = self.to_local(self.pA[i], e, s + 1)
+                if st != FROZEN:
+                    self.search(i, e, self.pA[i], inv_c)
+        # ---- 4. neighbour lists (candidates within h) + first lambda
         for i in range(self.N):
             st = self.state[i]
             self.nbc[i] = 0
             self.lam[i] = 0.0
             if st == IN_CUP or st == SPILLED:
-                e = i // P
                 pi = self.pA[i]
                 cnt = 0
-                # Cells are h/2 wide in x and h in y, z; keys are row-contiguous in x (see
-                # hash_key), so each (y, z) row of <= 5 cells is one or two contiguous ranges of
-                # the sorted array.  Visiting a row (hash + range look-ups) costs far more than
-                # testing a candidate, so 9 coarse rows beat ~21 rows of h/2 cells (measured).
-                lo = ti.cast(ti.floor((pi - self.h) * inv_c), ti.i32)
-                hi = ti.cast(ti.floor((pi + self.h) * inv_c), ti.i32)
-                for cy in range(lo[1], hi[1] + 1):
-                    gy = ti.max(0.0, ti.max(cy * self.cell_yz - pi[1],
-                                            pi[1] - (cy + 1) * self.cell_yz))
-                    for cz in range(lo[2], hi[2] + 1):
-                        gz = ti.max(0.0, ti.max(cz * self.cell_yz - pi[2],
-                                                pi[2] - (cz + 1) * self.cell_yz))
-                        if gy * gy + gz * gz < self.h * self.h:
-                            base = self.row_base(cy, cz, e)
-                            k0 = lo[0] & (self.row_w - 1)
-                            k1 = hi[0] & (self.row_w - 1)
-                            b0 = base + self.row_w
-                            b1 = base
-                            if k0 <= k1:
-                                b0 = base + k1 + 1
-                            else:
-                                b1 = base + k1 + 1
-                            cnt = self.scan_range(i, e, pi, cy, cz, lo[0], hi[0],
-                                                  self.start[base + k0], self.start[b0], cnt)
-                            cnt = self.scan_range(i, e, pi, cy, cz, lo[0], hi[0],
-                                                  self.start[base], self.start[b1], cnt)
+                for n in range(self.vbc[i]):
+                    j = self.vb[i, n]
+                    dv = pi - self.pA[j]
+                    self.nb[i, cnt] = j  # branch-free append: slot cnt is rewritten
+                    cnt = ti.min(cnt + ti.cast(dv.dot(dv) < self.h * self.h, ti.i32),
+                                 self.max_nb - 1)
                 self.nbc[i] = cnt
                 # First lambda only needs i's own list: same loop (one launch less).
                 self.lam[i] = self.compute_lambda(i, self.pA)
-        # ---- 4. Jacobi iterations
+        # ---- 5. Jacobi iterations
         for it in ti.static(range(self.iters)):
             src = ti.static(self.bufs[it % 2])
             dst = ti.static(self.bufs[(it + 1) % 2])
@@ -650,9 +677,9 @@ class PBFFluid:
                     if ti.static(it == self.iters - 1):
                         self.vtmp[i] = ti.Vector([0.0, 0.0, 0.0])
         pf = ti.static(self.bufs[self.iters % 2])
-        # ---- 5. velocity, impulses on the cup, spill + freeze bookkeeping: fused into the
+        # ---- 6. velocity, impulses on the cup, spill + freeze bookkeeping: fused into the
         #         last iteration above (it only touches particle i), see finish()
-        # ---- 6. XSPH viscosity and commit
+        # ---- 7. XSPH viscosity and commit
         for i in range(self.N):
             st = self.state[i]
             if st != INACTIVE:
@@ -702,21 +729,59 @@ class PBFFluid:
         self.vtmp[i] = v
 
     @ti.func
-    def scan_range(self, i: ti.i32, e: ti.i32, pi, cy: ti.i32, cz: ti.i32, xlo: ti.i32,
-                   xhi: ti.i32, a: ti.i32, b: ti.i32, cnt0: ti.i32) -> ti.i32:
-        """Append neighbours of particle i found in sorted slots [a, b) to its list."""
-        cnt = cnt0
+    def search(self, i: ti.i32, e: ti.i32, pi, inv_c):
+        """Grid search: candidate list of i (same-env particles within h + skin)."""
+        R = ti.static(self.reach)
+        cv = 0
+        # Cells are R/2 wide in x and R in y, z; keys are row-contiguous in x (see hash_key),
+        # so each (y, z) row is one or two contiguous ranges of the sorted array.  Visiting a
+        # row (hash + range look-ups) costs far more than testing a candidate, so 9 coarse rows
+        # beat ~21 rows of R/2 cells (measured); each row is cut to the x extent of the ball.
+        lo = ti.cast(ti.floor((pi - R) * inv_c), ti.i32)
+        hi = ti.cast(ti.floor((pi + R) * inv_c), ti.i32)
+        for cy in range(lo[1], hi[1] + 1):
+            gy = ti.max(0.0, ti.max(cy * self.cell_yz - pi[1], pi[1] - (cy + 1) * self.cell_yz))
+            for cz in range(lo[2], hi[2] + 1):
+                gz = ti.max(0.0, ti.max(cz * self.cell_yz - pi[2],
+                                        pi[2] - (cz + 1) * self.cell_yz))
+                g2 = gy * gy + gz * gz
+                if g2 < R * R:
+                    dx = ti.sqrt(R * R - g2)
+                    xl = ti.cast(ti.floor((pi[0] - dx) * inv_c[0]), ti.i32)
+                    xh = ti.cast(ti.floor((pi[0] + dx) * inv_c[0]), ti.i32)
+                    base = self.row_base(cy, cz, e)
+                    k0 = xl & (self.row_w - 1)
+                    k1 = xh & (self.row_w - 1)
+                    b0 = base + self.row_w
+                    b1 = base
+                    if k0 <= k1:
+                        b0 = base + k1 + 1
+                    else:
+                        b1 = base + k1 + 1
+                    cv = self.scan_range(i, e, pi, cy, cz, self.start[base + k0],
+                                         self.start[b0], cv)
+                    cv = self.scan_range(i, e, pi, cy, cz, self.start[base], self.start[b1], cv)
+        self.vbc[i] = cv
+
+    @ti.func
+    def scan_range(self, i: ti.i32, e: ti.i32, pi, cy: ti.i32, cz: ti.i32, a: ti.i32,
+                   b: ti.i32, cv0: ti.i32) -> ti.i32:
+        """Append the particles in sorted slots [a, b) within h + skin of i to its list.
+
+        Branch-free append (the slot at the count is rewritten until a candidate is kept; the
+        last slot is scratch, so a list holds at most max_vb - 1).  Rows are cut to the x
+        extent of the ball, so the x cell needs no test: a slot of the row's range whose
+        (y, z, env) differs is a hash collision, and the distance test rejects the x wrap."""
+        cv = cv0
         for idx in range(a, b):
-            # Streaming reads of the sorted copies; the index is only fetched when accepted.
             cj = self.scell[idx]
-            if cj[1] == cy and cj[2] == cz and cj[0] >= xlo and cj[0] <= xhi:
-                dv = pi - self.spos[idx]
-                if dv.dot(dv) < self.h * self.h:
-                    j = self.sorted[idx]
-                    if j != i and j // self.P == e and cnt < self.max_nb:
-                        self.nb[i, cnt] = j
-                        cnt += 1
-        return cnt
+            dv = pi - self.spos[idx]
+            j = self.sorted[idx]
+            ok = (cj[1] == cy) & (cj[2] == cz) & (j != i) & (j // self.P == e) & (
+                dv.dot(dv) < self.reach * self.reach)
+            self.vb[i, cv] = j
+            cv = ti.min(cv + ti.cast(ok, ti.i32), self.max_vb - 1)
+        return cv
 
     @ti.func
     def compute_lambda(self, i: ti.i32, buf: ti.template()) -> ti.f32:
@@ -740,6 +805,20 @@ class PBFFluid:
         # Unilateral (compression-only) constraint: a free surface must not pull particles in.
         c = ti.max(rho - 1.0, 0.0)
         return -c / (gsum.dot(gsum) + g2 + self.eps)
+
+    @ti.kernel
+    def _mark_rebuild(self, envs: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        for k in range(envs.shape[0]):
+            self.force_rebuild[envs[k]] = 1
+
+    def _force_rebuild(self, envs: Any = None) -> None:
+        """Rebuild the candidate lists of ``envs`` (default all) at the next substep.
+
+        Besides keeping the lists valid after positions are overwritten, this makes a run
+        resumed from :meth:`state_dict` bit-identical to the original: the neighbour order
+        (so the float rounding of every sum) depends on when the lists were last built."""
+        idx = np.arange(self.num_envs) if envs is None else np.asarray(envs)
+        self._mark_rebuild(idx.astype(np.int32))
 
     # ================================================================== step-end reduction
     @ti.kernel
@@ -832,6 +911,7 @@ class PBFFluid:
         self.nvsol.from_numpy(nv_sol)
         self.vin.from_numpy(vin)
         self.vsol.from_numpy(sol)
+        self._force_rebuild()
 
     def reset(
         self,
@@ -891,6 +971,7 @@ class PBFFluid:
         self.vel.from_numpy(vel)
         self.state.from_numpy(state)
         self.rest.from_numpy(rest)
+        self._force_rebuild(envs)
         self._reduce(self._out)
         wrench = self._wrench.copy()
         self._collect(None)
@@ -1001,6 +1082,7 @@ class PBFFluid:
     def state_dict(self) -> dict[str, NDArray]:
         if self._prev_pose is None:
             raise RuntimeError("state_dict() called before reset()")
+        self._force_rebuild()  # so that resuming from this state matches going on from here
         st = self.state.to_numpy()
         E, P = self.num_envs, self.P
         return {
@@ -1041,6 +1123,7 @@ class PBFFluid:
         self.state.from_numpy(st.reshape(-1))
         self.rest.from_numpy(arrs["rest_steps"].astype(np.int32).reshape(-1))
         self._prev_pose = arrs["prev_pose"].astype(np.float32)
+        self._force_rebuild()
         self._reduce(self._out)
         self._collect(None)
         self._vmax = float(np.float32(arrs["max_speed"][0]))

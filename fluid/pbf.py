@@ -384,6 +384,16 @@ class PBFFluid:
         return r, er
 
     @ti.func
+    def seg_closest(self, qq, e: ti.i32, k: ti.i32):
+        """Squared distance, closest point and unit normal of inner profile segment k."""
+        a = self.vin[e, k]
+        b = self.vin[e, k + 1]
+        ab = b - a
+        t = ti.min(ti.max((qq - a).dot(ab) / ab.dot(ab), 0.0), 1.0)
+        c = a + t * ab
+        return (qq - c).dot(qq - c), c, ti.Vector([-ab[1], ab[0]]).normalized()
+
+    @ti.func
     def project_cavity(self, p, e: ti.i32, s: ti.i32):
         """Keep an in-cup particle >= margin inside the open cavity.
 
@@ -392,26 +402,48 @@ class PBFFluid:
         r, er = self.radial(q)
         z = q[2]
         qq = ti.Vector([r, z])
-        best = 1e30
-        cbest = ti.Vector([0.0, 0.0])
-        nseg = ti.Vector([0.0, 1.0])
-        rf = self.rimR[e]
         nv = self.nvin[e]
-        for k in range(nv - 1):
-            a = self.vin[e, k]
-            b = self.vin[e, k + 1]
-            ab = b - a
-            t = ti.min(ti.max((qq - a).dot(ab) / ab.dot(ab), 0.0), 1.0)
-            c = a + t * ab
-            d2 = (qq - c).dot(qq - c)
+        # Wall segments k = 1 .. nv-2 rise strictly in z (segment 0 is the floor).  Start at
+        # the one spanning z (binary search) and walk down/up only while a segment's z range
+        # is nearer than the best distance so far: a few segments instead of the whole profile.
+        lo = 1
+        hi = nv - 2
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            if self.vin[e, mid][1] <= z:
+                lo = mid
+            else:
+                hi = mid - 1
+        kc = lo
+        best, cbest, nseg = self.seg_closest(qq, e, 0)
+        d2, c, nk = self.seg_closest(qq, e, kc)
+        if d2 < best:
+            best, cbest, nseg = d2, c, nk
+        k = kc - 1
+        while k >= 1:
+            gap = z - self.vin[e, k + 1][1]
+            if gap > 0.0 and gap * gap >= best:
+                break
+            d2, c, nk = self.seg_closest(qq, e, k)
             if d2 < best:
-                best = d2
-                cbest = c
-                nseg = ti.Vector([-ab[1], ab[0]]).normalized()
-            if k >= 1 and a[1] <= z and z <= b[1]:
-                rf = a[0] + (z - a[1]) / (b[1] - a[1]) * ab[0]
+                best, cbest, nseg = d2, c, nk
+            k -= 1
+        k = kc + 1
+        while k <= nv - 2:
+            gap = self.vin[e, k][1] - z
+            if gap > 0.0 and gap * gap >= best:
+                break
+            d2, c, nk = self.seg_closest(qq, e, k)
+            if d2 < best:
+                best, cbest, nseg = d2, c, nk
+            k += 1
+        rf = self.rimR[e]  # above the rim
+        a = self.vin[e, kc]
+        b = self.vin[e, kc + 1]
         if z < self.vin[e, 1][1]:
             rf = self.vin[e, 1][0]
+        elif z <= b[1]:
+            rf = a[0] + (z - a[1]) / (b[1] - a[1]) * (b[0] - a[0])
         dist = ti.sqrt(best)
         inside = z >= 0.0 and r <= rf
         n_in = nseg

@@ -40,10 +40,6 @@ GRAVITY = 9.81  # m/s^2, along -z of the world frame
 # Particle states (i32 field).
 INACTIVE, IN_CUP, SPILLED, FROZEN = 0, 1, 2, 3
 
-_U1 = 73856093
-_U2 = 19349663
-_U3 = 83492791
-_U4 = 2654435761 & 0x7FFFFFFF
 
 
 def _to_numpy(x: Any) -> NDArray[np.float64]:
@@ -197,8 +193,13 @@ class PBFFluid:
         self.max_vb = 128
         self.cell_size = 0.5 * self.reach  # along x (keys are row-contiguous in x)
         self.cell_yz = self.reach  # along y and z: fewer (y, z) rows to visit per particle
-        self.row_w = 16  # x cells per hash row (power of two)
-        self.table_size = 1 << max(12, int(math.ceil(math.log2(max(8 * self.N, 2)))))
+        # Grid keys: cells wrap modulo row_w in x and row_yz in y and z (powers of two), one
+        # block of row_w * row_yz^2 slots per env.  Cells that share a key are 8 cells (8 R)
+        # apart in y or z or 16 half cells in x, so the distance test alone rejects them and
+        # a search needs no cell check.
+        self.row_w = 16
+        self.row_yz = 8
+        self.table_size = E * self.row_w * self.row_yz**2
         self.max_boxes = int(max_boxes)
         self.is_cpu = self.arch == ti.cpu
 
@@ -233,10 +234,8 @@ class PBFFluid:
         self.state = ti.field(ti.i32, N)
         self.rest = ti.field(ti.i32, N)
         self.key = ti.field(ti.i32, N)
-        self.cell = ti.Vector.field(3, ti.i32, N)
         self.sorted = ti.field(ti.i32, N)
         self.spos = ti.Vector.field(3, ti.f32, N)  # positions in sorted (cell) order
-        self.scell = ti.Vector.field(3, ti.i32, N)
         self.nbc = ti.field(ti.i32, N)
         self.nb = ti.field(ti.i32, (N, self.max_nb))
         self.vbc = ti.field(ti.i32, N)
@@ -325,14 +324,13 @@ class PBFFluid:
     # ================================================================== Taichi helpers
     @ti.func
     def row_base(self, cy: ti.i32, cz: ti.i32, e: ti.i32) -> ti.i32:
-        u = (ti.cast(cy, ti.u32) * ti.u32(_U2)) ^ (ti.cast(cz, ti.u32) * ti.u32(_U3)) ^ (
-            ti.cast(e, ti.u32) * ti.u32(_U4))
-        return ti.cast((u * ti.u32(self.row_w)) & ti.u32(self.table_size - 1), ti.i32)
+        m = self.row_yz - 1
+        return ((e * self.row_yz + (cz & m)) * self.row_yz + (cy & m)) * self.row_w
 
     @ti.func
     def hash_key(self, c: ti.template(), e: ti.i32) -> ti.i32:
-        # Row-contiguous spatial hash: the (y, z, env) row picks a block of row_w slots and x
-        # indexes inside it, so neighbouring x cells are neighbouring keys.
+        # Row-contiguous keys: the (y, z, env) row picks a block of row_w slots and x indexes
+        # inside it, so neighbouring x cells are neighbouring keys.
         return self.row_base(c[1], c[2], e) + (c[0] & (self.row_w - 1))
 
     @ti.func
@@ -561,9 +559,7 @@ class PBFFluid:
                     self.bd[i] = d
                     self.bn[i] = nw
                 self.pA[i] = p
-                c = ti.cast(ti.floor(p * inv_c), ti.i32)
-                self.cell[i] = c
-                self.key[i] = self.hash_key(c, e)
+                self.key[i] = self.hash_key(ti.cast(ti.floor(p * inv_c), ti.i32), e)
                 dw = p - self.pbw[i]
                 if dw.dot(dw) > half_skin2:
                     self.moved_w[e] = 1  # benign race: every writer stores the same value
@@ -608,7 +604,6 @@ class PBFFluid:
                             c = self.cursor[k]
                             self.sorted[c] = i
                             self.spos[c] = self.pA[i]
-                            self.scell[c] = self.cell[i]
                             self.cursor[k] += 1
         else:
             for i in range(self.N):
@@ -639,13 +634,15 @@ class PBFFluid:
                     idx = ti.atomic_add(self.cursor[k], 1)
                     self.sorted[idx] = i
                     self.spos[idx] = self.pA[i]
-                    self.scell[idx] = self.cell[i]
         # ---- 3. candidate lists of the rebuilt envs.  Its own loop: fused with the next one,
         #         LLVM compiled both into code 2-3x slower than the two loops apart (measured).
-        for i in range(self.N):
+        for c in range(self.N):
+            # In cell order: consecutive particles scan overlapping rows (cache friendly).
+            n_act = self.start[self.table_size]
+            i = self.sorted[ti.max(ti.min(c, n_act - 1), 0)]
             st = self.state[i]
             e = i // P
-            if self.rebuild[e] and st != INACTIVE:
+            if c < n_act and self.rebuild[e] and st != INACTIVE:
                 self.pbw[i] = self.pA[i]
                 self.pbl[i] = self.to_local(self.pA[i], e, s + 1)
                 if st != FROZEN:
@@ -790,29 +787,25 @@ class PBFFluid:
                         b0 = base + k1 + 1
                     else:
                         b1 = base + k1 + 1
-                    cv = self.scan_range(i, e, pi, cy, cz, self.start[base + k0],
-                                         self.start[b0], cv)
-                    cv = self.scan_range(i, e, pi, cy, cz, self.start[base], self.start[b1], cv)
+                    cv = self.scan_range(i, pi, self.start[base + k0], self.start[b0], cv)
+                    cv = self.scan_range(i, pi, self.start[base], self.start[b1], cv)
         self.vbc[i] = cv
 
     @ti.func
-    def scan_range(self, i: ti.i32, e: ti.i32, pi, cy: ti.i32, cz: ti.i32, a: ti.i32,
-                   b: ti.i32, cv0: ti.i32) -> ti.i32:
+    def scan_range(self, i: ti.i32, pi, a: ti.i32, b: ti.i32, cv0: ti.i32) -> ti.i32:
         """Append the particles in sorted slots [a, b) within h + skin of i to its list.
 
         Branch-free append (the slot at the count is rewritten until a candidate is kept; the
-        last slot is scratch, so a list holds at most max_vb - 1).  Rows are cut to the x
-        extent of the ball, so the x cell needs no test: a slot of the row's range whose
-        (y, z, env) differs is a hash collision, and the distance test rejects the x wrap."""
+        last slot is scratch, so a list holds at most max_vb - 1).  The slots of a row hold
+        this env's cells of that (y, z) row and x range plus cells >= 5 R away that share their
+        keys, which the distance test rejects; no slot is visited twice."""
         cv = cv0
         for idx in range(a, b):
-            cj = self.scell[idx]
             dv = pi - self.spos[idx]
             j = self.sorted[idx]
-            ok = (cj[1] == cy) & (cj[2] == cz) & (j != i) & (j // self.P == e) & (
-                dv.dot(dv) < self.reach * self.reach)
             self.vb[i, cv] = j
-            cv = ti.min(cv + ti.cast(ok, ti.i32), self.max_vb - 1)
+            cv = ti.min(cv + ti.cast((dv.dot(dv) < self.reach * self.reach) & (j != i), ti.i32),
+                        self.max_vb - 1)
         return cv
 
     @ti.func

@@ -2,13 +2,19 @@
 
 Design (why it looks like this):
 * All environments share one set of flat particle fields of size ``num_envs * P``; particle i
-  belongs to env ``i // P``.  The neighbour grid is one hashed uniform grid (cell = h) whose key
-  folds in the env index, so every env steps in the same few kernel launches.
-* One substep is one Taichi kernel with 8 internal parallel loops (predict, serial grid counting
-  sort, neighbour list + first lambda, then lambda/delta iterations with the velocity update
-  fused into the last delta pass, XSPH).  Each parallel loop costs ~50-80 us of thread-pool
-  dispatch on a loaded 2-core CPU (a launch from Python 30-50 us), so fusing them is what makes
-  small batches fast; per step, the pose upload and the reduction are one launch each.
+  belongs to env ``i // P``.  The neighbour grid is one uniform grid whose keys wrap modulo a
+  small per-env block (no hash collisions within a search), so every env steps in the same few
+  kernel launches.
+* Neighbours come from Verlet candidate lists (all same-env particles within h + skin), rebuilt
+  for an env only when one of its particles moved more than skin/2 since the last build (world
+  frame, or cup frame while all its liquid is in the cup); other substeps just filter them.
+* One substep is one Taichi kernel with 10 internal loops (predict, serial rebuild decision +
+  grid counting sort, candidate-list rebuild, neighbour lists + first lambda, then
+  lambda/delta iterations with the velocity update fused into the last delta pass, XSPH).
+  Each parallel loop costs ~10-80 us of thread-pool dispatch on a loaded 2-core CPU (a launch
+  from Python 20-50 us); fusing heavy loops is not always a win (the grid search fused with
+  the lambda loop compiled 2-3x slower).  Per step, the pose upload and the reduction are one
+  launch each.
 * Simulation happens in the world frame.  The cup boundary is evaluated by transforming a particle
   into the cup frame with the cup pose interpolated at the end of the substep, so no fictitious
   forces are needed and a moving wall simply pushes particles (PBD style).

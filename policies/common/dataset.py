@@ -18,6 +18,7 @@ of step ``t`` is chosen from):
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,18 +70,20 @@ def _keyframes(meta: dict, source: str) -> dict[str, dict]:
     return found
 
 
-def demo_files(paths: list[Path] | Path) -> list[Path]:
-    paths = [paths] if isinstance(paths, str | Path) else list(paths)
+def demo_files(paths: str | Path | Iterable[str | Path]) -> list[Path]:
+    """Demo ``.h5`` files: a file, or every ``*.h5`` with a ``.json`` beside it in a folder
+    (not its sub-folders: the pipeline's per-episode ``episodes/`` copies would load twice)."""
+    items = [paths] if isinstance(paths, str | Path) else list(paths)
     files: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_dir():
-            files += sorted(p.glob("*.h5"))
-        elif p.suffix == ".h5" and p.is_file():
-            files.append(p)
+    for item in map(Path, items):
+        if item.is_dir():
+            files += sorted(p for p in item.glob("*.h5") if p.with_suffix(".json").exists())
+        elif item.suffix == ".h5" and item.is_file():
+            files.append(item)
         else:
-            raise FileNotFoundError(f"{p} is neither a demo .h5 file nor a folder of them")
+            raise FileNotFoundError(f"{item} is neither a demo .h5 file nor a folder of them")
     if not files:
-        raise FileNotFoundError(f"no .h5 demo files in {paths}")
+        raise FileNotFoundError(f"no demo .h5 files (with their .json) in {items}")
     return files
 
 

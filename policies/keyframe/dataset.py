@@ -26,6 +26,7 @@ import h5py
 import numpy as np
 import torch
 
+from policies.common.dataset import demo_files
 from policies.keyframe.configuration_keyframe import KeyframeConfig
 
 KEYFRAME_NAMES = ("grasp", "place")
@@ -215,23 +216,6 @@ def _compact_obs(obs: dict, cameras: Sequence[str]) -> dict:
         "extra": {"instruction_tokens": np.asarray(obs["extra"]["instruction_tokens"],
                                                    dtype=np.int64)},
     }
-
-
-def demo_files(paths: str | Path | Iterable[str | Path]) -> list[Path]:
-    """Demo ``.h5`` files: a file, or every ``*.h5`` with a ``.json`` beside it under a dir."""
-    items = [paths] if isinstance(paths, str | Path) else list(paths)
-    files: list[Path] = []
-    for item in items:
-        item = Path(item)
-        if item.is_dir():
-            files += sorted(p for p in item.rglob("*.h5") if p.with_suffix(".json").exists())
-        elif item.suffix == ".h5" and item.exists():
-            files.append(item)
-        else:
-            raise FileNotFoundError(f"{item} is neither a demo .h5 file nor a directory")
-    if not files:
-        raise FileNotFoundError(f"no demo .h5 files (with their .json) under {items}")
-    return files
 
 
 def load_samples(paths: str | Path | Iterable[str | Path],

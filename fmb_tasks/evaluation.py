@@ -35,6 +35,8 @@ class EvalSettings:
     obs_mode: str = "state"
     max_steps: int = 300
     fluid: bool = True
+    # Keyword options for make_policy (e.g. goal="planner", ensemble=False, latency_s=0.1).
+    policy_options: dict[str, Any] = field(default_factory=dict)
     # ManiSkill's evaluation conventions, recorded in the output.
     sim_backend: str = "physx_cpu"
     ignore_terminations: bool = True
@@ -110,7 +112,7 @@ def run_trial(job: _Job) -> EpisodeOutcome:
     from policies.base import make_policy
 
     settings = job.settings
-    policy = make_policy(settings.policy)
+    policy = make_policy(settings.policy, **settings.policy_options)
     name = f"{job.split}_cfg{job.config_index:02d}_seed{job.seed}"
     kwargs = dict(split=job.split, obs_mode=settings.obs_mode, control_mode=policy.control_mode,
                   sim_backend=settings.sim_backend,

@@ -65,13 +65,13 @@ class RandomPolicy(Policy):
         return action.reshape(-1, action.shape[-1])
 
 
-def _expert() -> Policy:
+def _expert(**options: Any) -> Policy:
     from policies.expert import ExpertPolicy
 
-    return ExpertPolicy()
+    return ExpertPolicy(**options)
 
 
-POLICIES: dict[str, Callable[[], Policy]] = {
+POLICIES: dict[str, Callable[..., Policy]] = {
     "expert": _expert,
     "scripted": ScriptedPolicy,
     "random": RandomPolicy,
@@ -85,13 +85,18 @@ def make_policy(name_or_checkpoint: str, **kwargs: Any) -> Policy:
     """A registered policy by name, or a trained policy from a checkpoint file.
 
     Checkpoints of ``policy_type`` "ldp" or "dp" load as :class:`policies.chunk_policy.
-    ChunkPolicy`; ``kwargs`` go to its loader (``goal_provider``, execution overrides).
+    ChunkPolicy`; ``kwargs`` go to its loader (``goal`` or ``goal_provider``, execution
+    overrides). A registered policy gets ``kwargs`` as constructor arguments.
     A "hierarchical" spec file (``scripts/make_hierarchical.py``) loads the keyframe policy
     and its low level as :class:`policies.hierarchical.HierarchicalPolicy`; ``kwargs`` are
     execution overrides on top of the spec's.
     """
     if name_or_checkpoint in POLICIES:
-        return POLICIES[name_or_checkpoint]()
+        try:
+            return POLICIES[name_or_checkpoint](**kwargs)
+        except TypeError as err:  # an option the registered policy does not take
+            raise ValueError(f"policy {name_or_checkpoint!r} does not take options "
+                             f"{sorted(kwargs)}: {err}") from err
     path = Path(name_or_checkpoint)
     if path.suffix in (".pt", ".ckpt") or path.exists():
         if not path.is_file():

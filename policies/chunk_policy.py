@@ -11,7 +11,7 @@ ablation) takes no goal provider: it reads the instruction's token ids from the 
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ from policies.common.config import ExecutionConfig
 from policies.common.dataset import proprio_from_obs
 from policies.common.ensemble import TemporalEnsembler
 from policies.common.executor import AsyncChunkExecutor, ObservationHistory
-from policies.common.goal import GoalProvider, OracleGoalProvider
+from policies.common.goal import GoalProvider, PlannerGoalProvider, make_goal_provider
 from policies.common.vision import preprocess_images
 
 
@@ -47,7 +47,7 @@ class ChunkPolicy(Policy):
             self.goal_provider: GoalProvider | None = None
         else:
             self.goal_provider = (goal_provider if goal_provider is not None
-                                  else OracleGoalProvider())
+                                  else PlannerGoalProvider())
         self.name = name or model.policy_type
         self.seed = seed
         cfg = model.obs_cfg
@@ -109,14 +109,24 @@ class ChunkPolicy(Policy):
 
 
 def load_chunk_policy(path: str | Path, goal_provider: GoalProvider | None = None,
-                      use_ema: bool = True, **execution_overrides: Any) -> ChunkPolicy:
+                      goal: str = "planner", use_ema: bool = True,
+                      **execution_overrides: Any) -> ChunkPolicy:
     """An LDP or DP checkpoint as a runnable policy; execution settings may be overridden
-    (e.g. ``ensemble=False`` for the ablation, ``latency_s=0.1``)."""
+    (e.g. ``ensemble=False`` for the ablation, ``latency_s=0.1``). ``goal`` names the oracle
+    goal provider of a pose-conditioned model (see ``policies.common.goal.GOAL_PROVIDERS``)
+    unless ``goal_provider`` is given."""
     ckpt = read_checkpoint(Path(path))
     if ckpt["policy_type"] == "vae":
         raise ValueError(f"{path} is an action autoencoder (policy_type 'vae'), not a policy; "
                          f"train an LDP on it (scripts/train_ldp.py). Runnable policy types: "
                          f"'ldp', 'dp'")
     model = build_model(ckpt, use_ema=use_ema)
+    unknown = sorted(set(execution_overrides) - {f.name for f in fields(ExecutionConfig)})
+    if unknown:
+        raise ValueError(f"unknown execution settings {unknown}; valid: "
+                         f"{[f.name for f in fields(ExecutionConfig)]}, goal, goal_provider, "
+                         f"use_ema")
+    if goal_provider is None and model.obs_cfg.goal_source != "instruction":
+        goal_provider = make_goal_provider(goal)
     execution = replace(model.cfg.execution, **execution_overrides)
     return ChunkPolicy(model, execution, goal_provider, name=f"{ckpt['policy_type']}:{path}")

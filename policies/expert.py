@@ -27,50 +27,59 @@ class ExpertPolicy(Policy):
         self.failure: str | None = None
 
     def reset(self, env: Any) -> None:
-        from fmb_tasks.datagen.grasps import (
-            estimate_normals,
-            sample_antipodal_grasps,
-            select_diverse,
-            voxel_downsample,
-        )
-        from fmb_tasks.datagen.judges import GeometricJudge
-        from fmb_tasks.datagen.planner import PlanningError, TransportPlanner
-        from fmb_tasks.datagen.scene import capture_object_cloud, scene_geometry
-
-        base = env.unwrapped
-        if base.num_envs != 1:
-            raise ValueError("the expert plans for one env at a time (CPU simulator)")
-        key = id(base)
-        if key not in _PLANNERS:
-            _PLANNERS.clear()
-            _PLANNERS[key] = TransportPlanner(env)
-        planner = _PLANNERS[key]
-        rng = np.random.default_rng(int(base._episode_seed[0]))
-        geometry = scene_geometry(env)
-        cloud = capture_object_cloud(env, base.cup)
-        points, views = voxel_downsample(cloud.points, 0.003, cloud.viewpoints)
-        candidates = select_diverse(sample_antipodal_grasps(
-            points, estimate_normals(points, views), rng), rng)
-        judge = GeometricJudge()
-        judged = sorted(((judge.judge(c, geometry, cloud), c) for c in candidates),
-                        key=lambda vc: -vc[0].confidence)
-        start = base.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
-        plans = []
-        for verdict, candidate in judged:
-            if not verdict.accept or len(plans) >= self.grasps_to_plan:
-                continue
-            try:
-                plans.append(planner.plan(candidate, geometry, start, rng))
-            except PlanningError as error:
-                self.failure = str(error)
-        if plans:
-            self.failure = None
-            self._actions = min(plans, key=lambda p: p.cost).actions()
+        start = env.unwrapped.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        plan, self.failure = plan_transport(env, self.grasps_to_plan)
+        if plan is not None:
+            self._actions = plan.actions()
         else:
             # No plan: hold still with the gripper open (the trial then fails honestly).
-            self.failure = self.failure or "no judged grasp"
             self._actions = np.concatenate([start[:7], [1.0]])[None].astype(np.float32)
 
     def act(self, obs: Any, step: int) -> torch.Tensor:
         action = self._actions[min(step, len(self._actions) - 1)]
         return torch.as_tensor(action, dtype=torch.float32)[None]
+
+
+def plan_transport(env: Any, grasps_to_plan: int = 4) -> tuple[Any | None, str | None]:
+    """The data pipeline's plan for the env's current episode (no screens): the cheapest of up
+    to ``grasps_to_plan`` judged grasps, or ``(None, reason)`` when none could be planned.
+    Deterministic for a given episode seed."""
+    from fmb_tasks.datagen.grasps import (
+        estimate_normals,
+        sample_antipodal_grasps,
+        select_diverse,
+        voxel_downsample,
+    )
+    from fmb_tasks.datagen.judges import GeometricJudge
+    from fmb_tasks.datagen.planner import PlanningError, TransportPlanner
+    from fmb_tasks.datagen.scene import capture_object_cloud, scene_geometry
+
+    base = env.unwrapped
+    if base.num_envs != 1:
+        raise ValueError("the expert plans for one env at a time (CPU simulator)")
+    key = id(base)
+    if key not in _PLANNERS:
+        _PLANNERS.clear()
+        _PLANNERS[key] = TransportPlanner(env)
+    planner = _PLANNERS[key]
+    rng = np.random.default_rng(int(base._episode_seed[0]))
+    geometry = scene_geometry(env)
+    cloud = capture_object_cloud(env, base.cup)
+    points, views = voxel_downsample(cloud.points, 0.003, cloud.viewpoints)
+    candidates = select_diverse(sample_antipodal_grasps(
+        points, estimate_normals(points, views), rng), rng)
+    judge = GeometricJudge()
+    judged = sorted(((judge.judge(c, geometry, cloud), c) for c in candidates),
+                    key=lambda vc: -vc[0].confidence)
+    start = base.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+    plans, failure = [], None
+    for verdict, candidate in judged:
+        if not verdict.accept or len(plans) >= grasps_to_plan:
+            continue
+        try:
+            plans.append(planner.plan(candidate, geometry, start, rng))
+        except PlanningError as error:
+            failure = str(error)
+    if not plans:
+        return None, failure or "no judged grasp"
+    return min(plans, key=lambda p: p.cost), None

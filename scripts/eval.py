@@ -5,8 +5,10 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import tyro
 
@@ -30,13 +32,30 @@ class Args:
     max_steps: int = 300
     fluid: bool = True
     videos_per_split: int = 2
+    policy_option: list[str] = field(default_factory=list)
+    """KEY=VALUE options for the policy, VALUE read as JSON when it parses (goal=scripted,
+    ensemble=false, latency_s=0.1)."""
+
+
+def parse_options(items: list[str]) -> dict[str, Any]:
+    options: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--policy-option takes KEY=VALUE, got {item!r}")
+        try:
+            options[key] = json.loads(value)
+        except json.JSONDecodeError:
+            options[key] = value
+    return options
 
 
 def main(args: Args) -> None:
     splits = tuple(EVAL_SPLITS) if args.splits == ["all"] else tuple(args.splits)
     settings = EvalSettings(policy=args.policy, splits=splits, num_configs=args.num_configs,
                             seeds=tuple(args.seeds), obs_mode=args.obs_mode,
-                            max_steps=args.max_steps, fluid=args.fluid)
+                            max_steps=args.max_steps, fluid=args.fluid,
+                            policy_options=parse_options(args.policy_option))
     results = evaluate(settings, args.out, num_workers=args.num_workers,
                        videos_per_split=args.videos_per_split)
     print(markdown_table(args.policy, results["aggregates"]))

@@ -69,6 +69,18 @@ def test_policy_lookup_errors_name_the_choices(tmp_path):
         make_policy(str(tmp_path / "ldp.pt"))
 
 
+def test_policy_options_parse_and_reach_the_policy():
+    from scripts.eval import parse_options
+
+    assert parse_options(["goal=scripted", "ensemble=false", "latency_s=0.1"]) == {
+        "goal": "scripted", "ensemble": False, "latency_s": 0.1}
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        parse_options(["ensemble"])
+    assert make_policy("expert", grasps_to_plan=2).grasps_to_plan == 2
+    with pytest.raises(ValueError, match="does not take options"):
+        make_policy("scripted", ensemble=False)
+
+
 def test_bad_settings_raise():
     with pytest.raises(ValueError, match="valid splits"):
         EvalSettings(policy="scripted", splits=("test",)).validate()

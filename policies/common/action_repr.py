@@ -105,3 +105,24 @@ def rotation_angle_deg(rot6d_a: torch.Tensor, rot6d_b: torch.Tensor) -> torch.Te
     rel = rot6d_to_matrix(rot6d_a).transpose(-1, -2) @ rot6d_to_matrix(rot6d_b)
     cos = ((rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) * 0.5).clamp(-1.0, 1.0)
     return torch.rad2deg(torch.arccos(cos))
+
+
+def rigid_augment(chunks: torch.Tensor, max_shift: float, max_yaw_rad: float,
+                  generator: torch.Generator | None = None) -> torch.Tensor:
+    """Move each (N, T, 10) chunk rigidly: a yaw about world z through the chunk's first
+    position, then a horizontal and vertical shift, each drawn uniformly per chunk. A rigidly
+    moved smooth trajectory is still a smooth trajectory, so this widens the coverage of a few
+    demos without inventing motions. The gripper channel is untouched."""
+    n = chunks.shape[0]
+    shift = (torch.rand(n, 1, 3, generator=generator) * 2 - 1) * max_shift
+    yaw = (torch.rand(n, generator=generator) * 2 - 1) * max_yaw_rad
+    cos, sin = torch.cos(yaw), torch.sin(yaw)
+    rz = torch.zeros(n, 3, 3)
+    rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = cos, -sin, sin, cos, 1.0
+    rz = rz.to(chunks)
+    out = chunks.clone()
+    origin = chunks[:, :1, POS]
+    out[..., POS] = (chunks[..., POS] - origin) @ rz.transpose(1, 2) + origin + shift.to(chunks)
+    for col in (slice(3, 6), slice(6, 9)):  # the two rotation-matrix columns
+        out[..., col] = chunks[..., col] @ rz.transpose(1, 2)
+    return out

@@ -2,9 +2,11 @@
 
 The low-level policy is conditioned on a goal TCP pose (world frame, SAPIEN p + wxyz): the
 grasp pose until the grasp, then the place pose. In the full system a learned keyframe policy
-supplies it; for the standalone low-level evaluation :class:`OracleGoalProvider` reads it from
-the simulator. **The oracle is privileged** (it sees the cup and platform poses); results with
-it measure the low-level controller alone, not the whole system.
+supplies it; for the standalone low-level evaluation an oracle reads it from the simulator:
+``"planner"`` (:class:`PlannerGoalProvider`, the demo pipeline's own grasp and place poses, so
+the goals come from the training distribution) or ``"scripted"`` (:class:`OracleGoalProvider`,
+one fixed side grasp). **Both oracles are privileged** (they see the scene's geometry); results
+with them measure the low-level controller alone, not the whole system.
 """
 
 from __future__ import annotations
@@ -49,6 +51,32 @@ class OracleGoalProvider:
         return torch.where(grasp_commanded.reshape(-1, 1).cpu(), self.poses[1], self.poses[0])
 
 
+class PlannerGoalProvider:
+    """Privileged grasp/place poses from the demo generator's planner (the expert's plan for
+    this episode: judged antipodal grasp, mplib + TOPP-RA). The demos' keyframes are these
+    poses as executed, so the goal matches what the policy was trained on."""
+
+    def __init__(self, grasps_to_plan: int = 4) -> None:
+        self.grasps_to_plan = grasps_to_plan
+        self.failure: str | None = None
+
+    def reset(self, env: Any) -> None:
+        from policies.expert import plan_transport
+
+        plan, self.failure = plan_transport(env, self.grasps_to_plan)
+        if plan is None:
+            # No plan: fall back to the scripted geometry, and say so in ``failure``.
+            scripted = OracleGoalProvider()
+            scripted.reset(env)
+            self.poses = scripted.poses
+            return
+        self.poses = torch.tensor(np.stack([plan.grasp_pose, plan.place_pose]),
+                                  dtype=torch.float32)
+
+    def __call__(self, obs: Any, step: int, grasp_commanded: torch.Tensor) -> torch.Tensor:
+        return torch.where(grasp_commanded.reshape(-1, 1).cpu(), self.poses[1], self.poses[0])
+
+
 class FixedGoalProvider:
     """A given (num_envs, 2, 7) pair of grasp and place poses (tests, external planners)."""
 
@@ -63,4 +91,11 @@ class FixedGoalProvider:
                            self.poses[:, 0])
 
 
-GOAL_PROVIDERS = {"oracle": OracleGoalProvider}
+GOAL_PROVIDERS: dict[str, type] = {"planner": PlannerGoalProvider,
+                                   "scripted": OracleGoalProvider}
+
+
+def make_goal_provider(name: str) -> GoalProvider:
+    if name not in GOAL_PROVIDERS:
+        raise ValueError(f"unknown goal provider {name!r}; valid: {list(GOAL_PROVIDERS)}")
+    return GOAL_PROVIDERS[name]()

@@ -144,6 +144,7 @@ def _tensor_batch(batch: list[torch.Tensor]) -> torch.Tensor:
 def train_vae(cfg, data: list[Path], run: RunConfig) -> dict:
     """Fit the action autoencoder; report mean-latent reconstruction errors (mm, deg) on the
     held-out demos (or the training demos when there are none)."""
+    from policies.common.action_repr import rigid_augment
     from policies.vae.modeling_vae import ActionVAE, reconstruction_errors
 
     tc = cfg.train
@@ -153,12 +154,21 @@ def train_vae(cfg, data: list[Path], run: RunConfig) -> dict:
     chunks = action_chunks(train_eps, cfg.horizon)
     model = ActionVAE(cfg)
     resuming = run.resume and (Path(run.out) / "last.pt").is_file()
+    augment_gen = torch.Generator().manual_seed(tc.seed + 1)
+    yaw = math.radians(tc.augment_yaw_deg)
+    augmenting = tc.augment_shift > 0 or yaw > 0
+
+    def augment(batch: list[torch.Tensor]) -> torch.Tensor:
+        if not augmenting:
+            return batch[0]
+        return rigid_augment(batch[0], tc.augment_shift, yaw, augment_gen)
+
     if not resuming:
-        model.action_norm.fit(chunks)
+        # With augmentation the normalizer spans the moved chunks too.
+        model.action_norm.fit(torch.cat([chunks, augment([chunks])]) if augmenting else chunks)
     loader = DataLoader(TensorDataset(chunks), batch_size=tc.batch_size, shuffle=True,
                         generator=torch.Generator().manual_seed(tc.seed))
-    result = _loop(model, loader, tc, run, "vae", config_dict(vae=cfg), None,
-                   lambda b: b[0])
+    result = _loop(model, loader, tc, run, "vae", config_dict(vae=cfg), None, augment)
     held_out = action_chunks(val_eps, cfg.horizon) if val_eps else chunks
     result["reconstruction"] = reconstruction_errors(model, held_out)
     result["reconstruction_on"] = "held-out demos" if val_eps else "training demos"

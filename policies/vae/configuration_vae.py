@@ -15,6 +15,10 @@ class VAETrainConfig:
     weight_decay: float = 1e-4
     val_fraction: float = 0.1  # held-out demos for the reconstruction report
     seed: int = 0
+    # Rigid chunk augmentation (policies.common.action_repr.rigid_augment): 0 = off, as in
+    # the paper. Few demos leave the pose space sparse; moved copies help held-out chunks.
+    augment_shift: float = 0.0  # m, per axis
+    augment_yaw_deg: float = 0.0
 
 
 @dataclass
@@ -49,7 +53,7 @@ VAE_PRESETS: dict[str, VAEConfig] = {
     "paper": VAEConfig(),
     # Small enough to train in minutes on two CPU cores.
     "cpu": VAEConfig(encoder_channels=(32, 64, 128), decoder_hidden=(256, 256),
-                     train=VAETrainConfig(epochs=150)),
+                     train=VAETrainConfig(epochs=150, augment_shift=0.05, augment_yaw_deg=30.0)),
 }
 
 

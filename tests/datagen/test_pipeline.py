@@ -143,3 +143,31 @@ def test_expert_plans_depend_only_on_the_episode(generated) -> None:
         plans.append(expert._actions)
     np.testing.assert_array_equal(plans[0], plans[2])
     assert plans[0].shape != plans[1].shape or not np.array_equal(plans[0], plans[1])
+
+
+def test_planner_goal_gives_the_plans_grasp_then_place(generated) -> None:
+    """The low-level evaluation's default oracle: the expert's own grasp and place poses."""
+    import torch
+
+    from policies.common.goal import PlannerGoalProvider, make_goal_provider
+    from policies.expert import plan_transport
+
+    env = pipeline._WORKER["generator"].env
+    env.reset(seed=3, options={"config_index": 0})
+    base = env.unwrapped
+    provider = make_goal_provider("planner")
+    assert isinstance(provider, PlannerGoalProvider)
+    provider.reset(env)
+    assert provider.failure is None
+    before = provider(None, 0, torch.tensor([False]))[0]
+    after = provider(None, 0, torch.tensor([True]))[0]
+    plan, _ = plan_transport(env)
+    np.testing.assert_allclose(before.numpy(), plan.grasp_pose, atol=1e-6)
+    np.testing.assert_allclose(after.numpy(), plan.place_pose, atol=1e-6)
+    cup = base.cup.pose.p[0].numpy()
+    platform = base.platform.pose.p[0].numpy()
+    assert np.linalg.norm(before[:2].numpy() - cup[:2]) < 0.06
+    assert np.linalg.norm(after[:2].numpy() - platform[:2]) < 0.08
+    assert after[2] > before[2]
+    with pytest.raises(ValueError, match="planner"):
+        make_goal_provider("oracle")

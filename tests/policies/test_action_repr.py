@@ -12,6 +12,7 @@ from policies.common.action_repr import (
     matrix_to_rot6d,
     pd_ee_pose_to_actions,
     pose_to_9d,
+    rigid_augment,
     rot6d_to_matrix,
     rotation_angle_deg,
     tcp_to_actions,
@@ -76,3 +77,28 @@ def test_converted_recorded_actions_track_in_the_env(scripted_demo):
         assert np.isfinite(pos_err.numpy()).all()
     finally:
         env.close()
+
+
+def test_rigid_augment_moves_chunks_rigidly_and_keeps_the_gripper():
+    gen = torch.Generator().manual_seed(3)
+    t = torch.linspace(0, 1, 32)
+    rot = random_rotations(32, dtype=torch.float32)
+    chunk = torch.cat([torch.stack([0.3 * t, 0.1 * t**2, 0.2 + 0.05 * t], -1),
+                       matrix_to_rot6d(rot), torch.rand(32, 1)], -1)[None].repeat(64, 1, 1)
+    moved = rigid_augment(chunk, 0.05, np.radians(30), gen)
+    pos, pos2 = chunk[..., :3], moved[..., :3]
+    # Distances between all steps, and relative rotations between steps, are unchanged.
+    def distances(p: torch.Tensor) -> torch.Tensor:
+        return (p[:, :, None] - p[:, None]).norm(dim=-1)
+
+    assert torch.allclose(distances(pos), distances(pos2), atol=1e-5)
+    r, r2 = rot6d_to_matrix(chunk[..., 3:9]), rot6d_to_matrix(moved[..., 3:9])
+    rel = r[:, :1].transpose(-1, -2) @ r
+    rel2 = r2[:, :1].transpose(-1, -2) @ r2
+    assert torch.allclose(rel, rel2, atol=1e-5)
+    assert torch.equal(moved[..., 9], chunk[..., 9])
+    # The move is a yaw about z: the z axis of every rotation keeps its height component.
+    assert torch.allclose(r[..., 2, :], r2[..., 2, :], atol=1e-5)
+    shift = moved[:, 0, :3] - chunk[:, 0, :3]
+    assert shift.abs().max() <= 0.05 + 1e-6 and shift.abs().max() > 0.02
+    assert not torch.allclose(r, r2, atol=1e-3)

@@ -99,7 +99,7 @@ def test_checkpoint_runs_through_make_policy_in_the_env(episodes, tmp_path):
     save_checkpoint(tmp_path / "vae.pt", model.vae, "vae", config_dict(vae=model.vae_cfg))
     with pytest.raises(ValueError, match="'ldp', 'dp'"):
         make_policy(str(tmp_path / "vae.pt"))
-    policy = make_policy(str(path), latency_s=0.06)
+    policy = make_policy(str(path), goal="scripted", latency_s=0.06)
     assert policy.control_mode == "pd_ee_pose"
     env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode="rgbd",
                    control_mode=policy.control_mode, fluid=False,

@@ -53,7 +53,7 @@ VAE_PRESETS: dict[str, VAEConfig] = {
     "paper": VAEConfig(),
     # Small enough to train in minutes on two CPU cores.
     "cpu": VAEConfig(encoder_channels=(32, 64, 128), decoder_hidden=(256, 256),
-                     train=VAETrainConfig(epochs=150, augment_shift=0.05, augment_yaw_deg=30.0)),
+                     train=VAETrainConfig(epochs=150, augment_shift=0.08, augment_yaw_deg=90.0)),
 }
 
 

@@ -18,6 +18,7 @@ from fmb_tasks.language import MAX_TOKENS, vocabulary
 
 # The three orthographic virtual views RVT-2 renders (see ``render.VIEWS``).
 VIEW_NAMES: tuple[str, ...] = ("top", "front", "side")
+ROTATION_HEADS: tuple[str, ...] = ("rot6d", "bins")
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,14 @@ class KeyframeConfig:
     head_hidden: int = 512
 
     # --- outputs -----------------------------------------------------------------------
+    # "bins": RVT-2's three euler angles in rotation_bin_deg bins (relative to a side grasp,
+    # see rotation.py); "rot6d": a regressed 6D rotation (first two matrix columns, Gram-
+    # Schmidt on the way back), continuous over all of SO(3). The planner's demos hold side,
+    # oblique and top-down grasps, and the side-grasp euler chart is singular at top-down
+    # ones. On the 20-demo set (cpu preset) rot6d fitted the training keyframes to 12.8 deg
+    # in 40 epochs, the bins to 21.2 deg in 60; on held-out demos both were ~150 deg off the
+    # demo's own grasp, which for a round cup is one of many valid grasps (README).
+    rotation_head: str = "rot6d"
     rotation_bin_deg: float = 5.0
     heatmap_sigma_px: float = 1.5  # Gaussian target heatmap width, pixels
 
@@ -89,6 +98,9 @@ class KeyframeConfig:
                              f"{self.patch_size}")
         if self.dim % self.heads:
             raise ValueError(f"dim {self.dim} must be divisible by heads {self.heads}")
+        if self.rotation_head not in ROTATION_HEADS:
+            raise ValueError(f"unknown rotation_head {self.rotation_head!r}; valid: "
+                             f"{', '.join(ROTATION_HEADS)}")
         if 360.0 % self.rotation_bin_deg:
             raise ValueError(f"rotation_bin_deg {self.rotation_bin_deg} must divide 360")
         if any(lo >= hi for lo, hi in zip(self.workspace_min, self.workspace_max)):
@@ -109,6 +121,8 @@ class KeyframeConfig:
         unknown = sorted(set(data) - names)
         if unknown:
             raise ValueError(f"unknown keyframe config fields {unknown}; valid: {sorted(names)}")
+        # Checkpoints written before the rot6d head existed were trained with bins.
+        data = {"rotation_head": "bins", **data}
         # JSON / torch.save round trips turn tuples into lists; the dataclass is frozen and
         # hashable only with tuples.
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})

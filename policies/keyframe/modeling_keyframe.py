@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from policies.common.action_repr import rot6d_to_matrix
 from policies.keyframe.configuration_keyframe import KeyframeConfig
 from policies.keyframe.pointcloud import (
     PointCloud,
@@ -89,11 +90,10 @@ class MultiViewTransformer(nn.Module):
         self.heatmap = nn.Conv2d(channels, 1, 1)
         self.with_heads = with_heads
         if with_heads:
-            bins = config.num_rotation_bins
             self.head = nn.Sequential(
                 nn.Linear(views * channels + 2 * dim, config.head_hidden), nn.GELU(),
                 nn.Linear(config.head_hidden, config.head_hidden), nn.GELU(),
-                nn.Linear(config.head_hidden, 3 * bins + GRIPPER_CLASSES))
+                nn.Linear(config.head_hidden, rotation_outputs(config) + GRIPPER_CLASSES))
         coords = (torch.arange(size, dtype=torch.float32) + 0.5) / size * 2 - 1
         v, u = torch.meshgrid(coords, coords, indexing="ij")
         self.register_buffer("pixel_coords", torch.stack([u, v])[None], persistent=False)
@@ -133,15 +133,23 @@ class MultiViewTransformer(nn.Module):
 
     def predict_heads(self, features: torch.Tensor, global_feature: torch.Tensor,
                       uv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Rotation logits (B, 3, bins) and gripper logits (B, 2) from the decoder features at
-        pixel coordinates ``uv`` (B, V, 2) of every view."""
+        """Rotation output (B, 3, bins) logits or (B, 6) raw 6D rotation, per
+        ``config.rotation_head``, and gripper logits (B, 2) from the decoder features at pixel
+        coordinates ``uv`` (B, V, 2) of every view."""
         batch, views, channels, size, _ = features.shape
         grid = (uv / size * 2 - 1).reshape(batch * views, 1, 1, 2)
         local = F.grid_sample(features.flatten(0, 1), grid, align_corners=False)
         local = local.reshape(batch, views * channels)
         out = self.head(torch.cat([local, global_feature], -1))
-        bins = self.config.num_rotation_bins
-        return out[:, : 3 * bins].reshape(batch, 3, bins), out[:, 3 * bins:]
+        n_rot = rotation_outputs(self.config)
+        rot = out[:, :n_rot]
+        if self.config.rotation_head == "bins":
+            rot = rot.reshape(batch, 3, self.config.num_rotation_bins)
+        return rot, out[:, n_rot:]
+
+
+def rotation_outputs(config: KeyframeConfig) -> int:
+    return 3 * config.num_rotation_bins if config.rotation_head == "bins" else 6
 
 
 def soft_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -246,11 +254,17 @@ class KeyframePolicy(nn.Module):
         fine_target = target_heatmaps(fine_norm, self.views, size, cfg.heatmap_sigma_px)
         uv = torch.stack([project(fine_norm, v, size) for v in self.views], 1)
         rot_logits, grip_logits = self.fine.predict_heads(features, global_feature, uv)
-        rot_bins = angles_to_bins(matrix_to_grasp_euler(rot), cfg.num_rotation_bins)
+        if cfg.rotation_head == "bins":
+            rot_bins = angles_to_bins(matrix_to_grasp_euler(rot), cfg.num_rotation_bins)
+            rotation_loss = F.cross_entropy(rot_logits.flatten(0, 1), rot_bins.flatten())
+        else:
+            # Squared Frobenius distance of the Gram-Schmidt rotation: 4 (1 - cos angle)
+            # for small residuals, bounded, and smooth everywhere on SO(3).
+            rotation_loss = (rot6d_to_matrix(rot_logits) - rot).pow(2).sum((-1, -2)).mean()
         losses = {
             "coarse_heatmap": soft_cross_entropy(coarse_logits, coarse_target),
             "fine_heatmap": soft_cross_entropy(fine_logits, fine_target),
-            "rotation": F.cross_entropy(rot_logits.flatten(0, 1), rot_bins.flatten()),
+            "rotation": rotation_loss,
             "gripper": F.cross_entropy(grip_logits, batch["gripper"].to(device)),
         }
         losses["total"] = sum(losses.values())
@@ -278,8 +292,11 @@ class KeyframePolicy(nn.Module):
         pos_base = center + fine_norm * half
         uv = torch.stack([project(fine_norm, v, cfg.image_size) for v in self.views], 1)
         rot_logits, grip_logits = self.fine.predict_heads(features, global_feature, uv)
-        angles = bins_to_angles(rot_logits.argmax(-1), cfg.num_rotation_bins)
-        rot_base = grasp_euler_to_matrix(angles)
+        if cfg.rotation_head == "bins":
+            rot_base = grasp_euler_to_matrix(bins_to_angles(rot_logits.argmax(-1),
+                                                            cfg.num_rotation_bins))
+        else:
+            rot_base = rot6d_to_matrix(rot_logits)
         base_rot = quat_to_matrix(torch.as_tensor(cfg.base_quat, dtype=torch.float32)).to(
             rot_base)
         return {

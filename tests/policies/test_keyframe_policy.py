@@ -150,9 +150,10 @@ def test_unannotated_demos_are_rejected(demo_dir, tmp_path):
         load_samples(tmp_path, TINY)
 
 
-def test_a_few_training_steps_reduce_the_loss(samples):
+@pytest.mark.parametrize("rotation_head", ["rot6d", "bins"])
+def test_a_few_training_steps_reduce_the_loss(samples, rotation_head):
     torch.manual_seed(0)
-    model = KeyframePolicy(TINY)
+    model = KeyframePolicy(TINY.replace(rotation_head=rotation_head))
     optimizer = torch.optim.AdamW(model.parameters(), lr=3e-3)
     batch = collate(samples)
     losses = []

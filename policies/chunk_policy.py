@@ -109,12 +109,12 @@ class ChunkPolicy(Policy):
 
 
 def load_chunk_policy(path: str | Path, goal_provider: GoalProvider | None = None,
-                      goal: str = "planner", use_ema: bool = True,
+                      goal: str | None = None, use_ema: bool = True,
                       **execution_overrides: Any) -> ChunkPolicy:
     """An LDP or DP checkpoint as a runnable policy; execution settings may be overridden
     (e.g. ``ensemble=False`` for the ablation, ``latency_s=0.1``). ``goal`` names the oracle
-    goal provider of a pose-conditioned model (see ``policies.common.goal.GOAL_PROVIDERS``)
-    unless ``goal_provider`` is given."""
+    goal provider of a pose-conditioned model (see ``policies.common.goal.GOAL_PROVIDERS``;
+    default "planner") unless ``goal_provider`` is given."""
     ckpt = read_checkpoint(Path(path))
     if ckpt["policy_type"] == "vae":
         raise ValueError(f"{path} is an action autoencoder (policy_type 'vae'), not a policy; "
@@ -126,7 +126,12 @@ def load_chunk_policy(path: str | Path, goal_provider: GoalProvider | None = Non
         raise ValueError(f"unknown execution settings {unknown}; valid: "
                          f"{[f.name for f in fields(ExecutionConfig)]}, goal, goal_provider, "
                          f"use_ema")
-    if goal_provider is None and model.obs_cfg.goal_source != "instruction":
-        goal_provider = make_goal_provider(goal)
+    if model.obs_cfg.goal_source == "instruction":
+        if goal is not None:
+            raise ValueError(f"{path} is conditioned on the instruction "
+                             f"(goal_source='instruction'); goal={goal!r} applies to "
+                             f"pose-conditioned checkpoints only")
+    elif goal_provider is None:
+        goal_provider = make_goal_provider(goal or "planner")
     execution = replace(model.cfg.execution, **execution_overrides)
     return ChunkPolicy(model, execution, goal_provider, name=f"{ckpt['policy_type']}:{path}")

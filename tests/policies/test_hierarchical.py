@@ -274,6 +274,8 @@ def test_ldp_only_is_conditioned_on_the_instruction(checkpoints, episodes, env):
     assert policy.act(env.obs(0), 0).shape == (1, 7)
     with pytest.raises(ValueError, match="takes no goal provider"):
         make_policy(str(checkpoints["ldp_only"]), goal_provider=KeyframeGoalProvider(None))
+    with pytest.raises(ValueError, match="pose-conditioned checkpoints only"):
+        make_policy(str(checkpoints["ldp_only"]), goal="planner")
 
 
 @pytest.fixture

@@ -70,6 +70,10 @@ class EpisodeOutcome:
     steps: int
     cup_instance: str = ""
     video: str | None = None
+    # How far a failed trial got (None in logs written before these were recorded): the cup
+    # was grasped at some step; the cup rests on the platform at the end, upright or not.
+    grasped: bool | None = None
+    placed: bool | None = None
 
     @property
     def key(self) -> tuple[str, int, int]:
@@ -154,7 +158,9 @@ def run_trial(job: _Job) -> EpisodeOutcome:
             split=job.split, seed=job.seed, config_index=job.config_index,
             success=bool(info["success"].reshape(-1)[0]),
             spill_fraction=float(info["spill_fraction"].reshape(-1)[0]), steps=step,
-            cup_instance=config.cup_instance, **scores)
+            cup_instance=config.cup_instance,
+            grasped=bool(info["ever_grasped"].reshape(-1)[0]),
+            placed=bool(info["is_placed"].reshape(-1)[0]), **scores)
     finally:
         if job.video_dir:
             env.close()

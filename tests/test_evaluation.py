@@ -105,6 +105,8 @@ def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
     episodes = first["episodes"]
     assert all(e["steps"] == settings.max_steps for e in episodes)
     assert sum(e["success"] for e in episodes) >= 3  # the scripted reference solves config 0s
+    # A success implies the stage flags; a failure records how far it got.
+    assert all(e["grasped"] and e["placed"] for e in episodes if e["success"])
 
     # Same trial twice on the CPU backend: identical metrics.
     again = evaluate(EvalSettings(policy="scripted", splits=("in_domain",), num_configs=1,

@@ -6,6 +6,8 @@
 from __future__ import annotations
 
 import json
+import signal
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,6 +53,9 @@ def parse_options(items: list[str]) -> dict[str, Any]:
 
 
 def main(args: Args) -> None:
+    # A plain SIGTERM would kill this process and orphan the pool's spawned workers; exiting
+    # through SystemExit unwinds the pool, which terminates them.
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     splits = tuple(EVAL_SPLITS) if args.splits == ["all"] else tuple(args.splits)
     settings = EvalSettings(policy=args.policy, splits=splits, num_configs=args.num_configs,
                             seeds=tuple(args.seeds), obs_mode=args.obs_mode,

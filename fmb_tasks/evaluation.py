@@ -177,6 +177,8 @@ def run_trial(job: _Job) -> EpisodeOutcome:
 
 def aggregate(outcomes: list[EpisodeOutcome]) -> dict[str, Any]:
     """Per split: per-seed SR (%) and success-only OE/MTA/TS, then mean/std across seeds.
+    Grasp and place rates (%, over all trials, from the per-trial flags) say how far failed
+    trials got; NaN where the log predates the flags.
 
     A seed with no success has no OE/MTA/TS (NaN); the across-seed mean uses the seeds that
     have them, and is NaN (null in JSON) when none does.
@@ -192,9 +194,12 @@ def aggregate(outcomes: list[EpisodeOutcome]) -> dict[str, Any]:
                      "successes": len(wins)}
             for key in METRIC_KEYS:
                 entry[key] = float(np.mean([getattr(o, key) for o in wins])) if wins else math.nan
+            for key, flag in (("grasp_rate", "grasped"), ("place_rate", "placed")):
+                known = [getattr(o, flag) for o in trials if getattr(o, flag) is not None]
+                entry[key] = 100.0 * sum(known) / len(known) if known else math.nan
             per_seed[seed] = entry
         summary = {}
-        for key in ("success_rate", *METRIC_KEYS):
+        for key in ("success_rate", "grasp_rate", "place_rate", *METRIC_KEYS):
             values = np.array([e[key] for e in per_seed.values()], dtype=float)
             values = values[~np.isnan(values)]
             summary[key] = {"mean": float(values.mean()) if values.size else math.nan,

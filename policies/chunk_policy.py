@@ -11,7 +11,7 @@ ablation) takes no goal provider: it reads the instruction's token ids from the 
 
 from __future__ import annotations
 
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +21,7 @@ from policies.base import Policy
 from policies.common.action_repr import GRIP, GRIPPER_OPEN_WIDTH, actions_to_pd_ee_pose, pose_to_9d
 from policies.common.checkpoint import build_model, read_checkpoint
 from policies.common.chunk_model import ChunkDiffusionModel
-from policies.common.config import ExecutionConfig
+from policies.common.config import ExecutionConfig, check_execution_overrides
 from policies.common.dataset import proprio_from_obs
 from policies.common.ensemble import TemporalEnsembler
 from policies.common.executor import AsyncChunkExecutor, ObservationHistory
@@ -121,11 +121,7 @@ def load_chunk_policy(path: str | Path, goal_provider: GoalProvider | None = Non
                          f"train an LDP on it (scripts/train_ldp.py). Runnable policy types: "
                          f"'ldp', 'dp'")
     model = build_model(ckpt, use_ema=use_ema)
-    unknown = sorted(set(execution_overrides) - {f.name for f in fields(ExecutionConfig)})
-    if unknown:
-        raise ValueError(f"unknown execution settings {unknown}; valid: "
-                         f"{[f.name for f in fields(ExecutionConfig)]}, goal, goal_provider, "
-                         f"use_ema")
+    check_execution_overrides(execution_overrides, ("goal", "goal_provider", "use_ema"))
     if model.obs_cfg.goal_source == "instruction":
         if goal is not None:
             raise ValueError(f"{path} is conditioned on the instruction "

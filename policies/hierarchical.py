@@ -20,7 +20,6 @@ command line like any other checkpoint:
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import pickle
 from pathlib import Path
@@ -31,7 +30,7 @@ import torch
 from policies.base import Policy
 from policies.chunk_policy import ChunkPolicy, load_chunk_policy
 from policies.common.checkpoint import checkpoint_type
-from policies.common.config import ExecutionConfig
+from policies.common.config import check_execution_overrides
 
 SPEC_TYPE = "hierarchical"
 SPEC_KEYS = ("policy_type", "keyframe", "low_level")  # required
@@ -146,20 +145,13 @@ def _check_parts(keyframe: Path, low_level: Path) -> None:
                          f"goal_source='keyframe'")
 
 
-def _check_execution(overrides: dict[str, Any]) -> None:
-    valid = [f.name for f in dataclasses.fields(ExecutionConfig)]
-    unknown = sorted(set(overrides) - set(valid))
-    if unknown:
-        raise ValueError(f"unknown execution overrides {unknown}; valid: {valid}")
-
-
 def save_hierarchical_spec(path: str | Path, keyframe: str | Path, low_level: str | Path,
                            **execution_overrides: Any) -> Path:
     """Write the spec file ``path`` pairing the two checkpoints (checked first). Paths are
     stored relative to the spec's folder, so a run folder can be moved as a whole."""
     path = Path(path)
     _check_parts(Path(keyframe), Path(low_level))
-    _check_execution(execution_overrides)
+    check_execution_overrides(execution_overrides)
     path.parent.mkdir(parents=True, exist_ok=True)
     folder = path.parent.resolve()
     spec = {"policy_type": SPEC_TYPE,
@@ -194,7 +186,7 @@ def read_hierarchical_spec(path: str | Path) -> dict[str, Any]:
     if not isinstance(execution, dict):
         raise ValueError(f"spec {path}: 'execution' must be a dict of ExecutionConfig "
                          f"overrides, got {type(execution).__name__}")
-    _check_execution(execution)
+    check_execution_overrides(execution)
     resolved = {}
     for key in ("keyframe", "low_level"):
         if not isinstance(spec[key], str | Path):
@@ -215,7 +207,7 @@ def load_hierarchical_policy(path: str | Path, use_ema: bool = True,
     spec = read_hierarchical_spec(path)
     _check_parts(spec["keyframe"], spec["low_level"])
     overrides = {**spec["execution"], **execution_overrides}
-    _check_execution(overrides)
+    check_execution_overrides(overrides)
     low_level = load_chunk_policy(spec["low_level"], use_ema=use_ema, **overrides)
     predictor = KeyframePredictor.from_checkpoint(spec["keyframe"])
     return HierarchicalPolicy(predictor, low_level,

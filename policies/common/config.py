@@ -31,6 +31,17 @@ class ExecutionConfig:
     control_dt: float = 0.05  # s; the env's 20 Hz control
 
 
+def check_execution_overrides(overrides: dict[str, Any], also_valid: tuple[str, ...] = ()
+                              ) -> None:
+    """Raise naming the valid keys if ``overrides`` holds a key that is not an
+    :class:`ExecutionConfig` field (or one of the caller's own ``also_valid`` options)."""
+    valid = [f.name for f in dataclasses.fields(ExecutionConfig)]
+    unknown = sorted(set(overrides) - set(valid))
+    if unknown:
+        raise ValueError(f"unknown execution overrides {unknown}; valid: "
+                         f"{valid + list(also_valid)}")
+
+
 @dataclass
 class PolicyTrainConfig:
     epochs: int = 400

@@ -51,7 +51,7 @@ class OracleGoalProvider:
         return torch.where(grasp_commanded.reshape(-1, 1).cpu(), self.poses[1], self.poses[0])
 
 
-class PlannerGoalProvider:
+class PlannerGoalProvider(OracleGoalProvider):
     """Privileged grasp/place poses from the demo generator's planner (the expert's plan for
     this episode: judged antipodal grasp, mplib + TOPP-RA). The demos' keyframes are these
     poses as executed, so the goal matches what the policy was trained on."""
@@ -65,16 +65,11 @@ class PlannerGoalProvider:
 
         plan, self.failure = plan_transport(env, self.grasps_to_plan)
         if plan is None:
-            # No plan: fall back to the scripted geometry, and say so in ``failure``.
-            scripted = OracleGoalProvider()
-            scripted.reset(env)
-            self.poses = scripted.poses
+            # No plan: the scripted geometry's poses, with the reason kept in ``failure``.
+            super().reset(env)
             return
         self.poses = torch.tensor(np.stack([plan.grasp_pose, plan.place_pose]),
                                   dtype=torch.float32)
-
-    def __call__(self, obs: Any, step: int, grasp_commanded: torch.Tensor) -> torch.Tensor:
-        return torch.where(grasp_commanded.reshape(-1, 1).cpu(), self.poses[1], self.poses[0])
 
 
 class FixedGoalProvider:

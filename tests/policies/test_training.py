@@ -99,6 +99,8 @@ def test_checkpoint_runs_through_make_policy_in_the_env(episodes, tmp_path):
     save_checkpoint(tmp_path / "vae.pt", model.vae, "vae", config_dict(vae=model.vae_cfg))
     with pytest.raises(ValueError, match="'ldp', 'dp'"):
         make_policy(str(tmp_path / "vae.pt"))
+    with pytest.raises(ValueError, match="unknown execution overrides.*ensemble_coefficient"):
+        make_policy(str(path), ensemble_coef=0.1)  # a misspelt option names the valid ones
     policy = make_policy(str(path), goal="scripted", latency_s=0.06)
     assert policy.control_mode == "pd_ee_pose"
     env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode="rgbd",

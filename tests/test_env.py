@@ -95,6 +95,8 @@ def test_bad_arguments_raise_value_errors(state_env):
         state_env.reset(options={"config_index": 50})
     with pytest.raises(ValueError, match="unsupported robot"):
         gym.make(ENV_ID, robot_uids="fetch")
+    with pytest.raises(ValueError, match=r"valid: \['light', 'original'\]"):
+        gym.make(ENV_ID, robot_visuals="pretty")
 
 
 def _place_cup(base: CupTransportEnv, xyz, tilt: float = 0.0) -> None:

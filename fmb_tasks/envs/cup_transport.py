@@ -16,6 +16,7 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 from transforms3d.euler import euler2quat
 
+from fmb_tasks.assets.robot import ROBOT_VISUALS
 from fmb_tasks.envs.liquid import CupLiquid
 from fmb_tasks.envs.scene_builder import (
     ROBOT_BASE_POSE,
@@ -64,7 +65,12 @@ class CupTransportEnv(BaseEnv):
     - ``particle_spacing`` (0.005 m): liquid resolution, about 1-2.4k particles per cup;
     - ``fluid_two_way`` (True): also apply the sloshing force to the cup (CPU backend);
     - ``liquid_in_sensors`` (False): draw the liquid into the RGB observations;
-    - ``robot_init_qpos_noise`` (0.02 rad).
+    - ``robot_init_qpos_noise`` (0.02 rad);
+    - ``robot_visuals`` ("light"): the Panda's visual meshes, one of
+      ``fmb_tasks.assets.robot.ROBOT_VISUALS``. "light" replaces the wrist camera's 425k-triangle
+      mesh by its housing box and decimates the arm's meshes (3 mm cells); physics, kinematics
+      and states are the same, and sensor pictures render several times faster on CPU Vulkan.
+      "original" is mani-skill's own panda_wristcam.
     """
 
     SUPPORTED_ROBOTS = ["panda_wristcam"]
@@ -77,6 +83,7 @@ class CupTransportEnv(BaseEnv):
         split: str = "train",
         robot_uids: str = "panda_wristcam",
         robot_init_qpos_noise: float = 0.02,
+        robot_visuals: str = "light",
         fluid: bool = True,
         particle_spacing: float = 0.005,
         fluid_two_way: bool = True,
@@ -88,6 +95,10 @@ class CupTransportEnv(BaseEnv):
         check_split(split)
         if robot_uids not in self.SUPPORTED_ROBOTS:
             raise ValueError(f"unsupported robot {robot_uids!r}; valid: {self.SUPPORTED_ROBOTS}")
+        if robot_visuals not in ROBOT_VISUALS:
+            raise ValueError(f"unknown robot_visuals {robot_visuals!r}; valid: "
+                             f"{list(ROBOT_VISUALS)}")
+        self.robot_visuals = robot_visuals
         if particle_spacing <= 0:
             raise ValueError(f"particle_spacing must be a positive length in m, got "
                              f"{particle_spacing}")
@@ -107,7 +118,8 @@ class CupTransportEnv(BaseEnv):
             # Every episode may bring a different cup, so a single env rebuilds its scene at
             # every reset; parallel envs rebuild only when the requested configs need it.
             reconfiguration_freq = 1 if num_envs == 1 else 0
-        super().__init__(*args, robot_uids=robot_uids, num_envs=num_envs,
+        # The agent class itself (ManiSkill accepts one): same uid, so states keep their keys.
+        super().__init__(*args, robot_uids=ROBOT_VISUALS[robot_visuals], num_envs=num_envs,
                          reconfiguration_freq=reconfiguration_freq, **kwargs)
 
     # ------------------------------------------------------------------ configuration --

@@ -2,8 +2,10 @@
 
 Prints control steps/s for each observation mode with the liquid off and on (random
 pd_joint_delta_pos actions, one CPU env, no scene rebuild inside the timed loop), each one's
-ratio to state-without-liquid, and the asset build time per cup family (cold cache vs. warm
-cache). Ends with one JSON line.
+ratio to state-without-liquid, the same for the camera modes with mani-skill's original Panda
+meshes (``robot_visuals="original"``) beside the default render-light ones, the time of a
+reset (which rebuilds the scene, robot included), and the asset build time per cup family
+(cold cache vs. warm cache). Ends with one JSON line.
 
     python benchmarks/bench_env.py --steps 200
 """
@@ -30,12 +32,20 @@ class Args:
     """Timed control steps per observation mode (after 10 warm-up steps)."""
     obs_modes: list[str] = field(default_factory=lambda: ["state", "rgbd"])
     cups_per_family: int = 3
+    compare_original_visuals: bool = True
+    """Also time the camera modes with the original robot meshes."""
 
 
-def env_steps_per_second(obs_mode: str, steps: int, liquid: bool) -> float:
+def env_steps_per_second(obs_mode: str, steps: int, liquid: bool,
+                         robot_visuals: str = "light") -> tuple[float, float]:
+    """(control steps/s, seconds per reset) of one CPU env."""
     env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode=obs_mode,
-                   control_mode="pd_joint_delta_pos", fluid=liquid)
+                   control_mode="pd_joint_delta_pos", fluid=liquid, robot_visuals=robot_visuals)
     env.reset(seed=0)
+    start = time.perf_counter()
+    for seed in (1, 2, 3):  # every reset of a single env rebuilds the scene
+        env.reset(seed=seed)
+    reset_s = (time.perf_counter() - start) / 3
     rng = np.random.default_rng(0)
     actions = rng.uniform(-0.3, 0.3, (steps + 10, *env.action_space.shape)).astype(np.float32)
     for a in actions[:10]:
@@ -45,7 +55,7 @@ def env_steps_per_second(obs_mode: str, steps: int, liquid: bool) -> float:
         env.step(a)
     elapsed = time.perf_counter() - start
     env.close()
-    return steps / elapsed
+    return steps / elapsed, reset_s
 
 
 def asset_build_seconds(per_family: int) -> dict[str, dict[str, float]]:
@@ -66,17 +76,27 @@ def asset_build_seconds(per_family: int) -> dict[str, dict[str, float]]:
 
 
 def main(args: Args) -> None:
-    rates = {f"{mode}{'+liquid' if liquid else ''}": env_steps_per_second(mode, args.steps, liquid)
-             for mode in args.obs_modes for liquid in (False, True)}
+    runs = [(mode, liquid, "light") for mode in args.obs_modes for liquid in (False, True)]
+    if args.compare_original_visuals:
+        runs += [(mode, liquid, "original") for mode in args.obs_modes if mode != "state"
+                 for liquid in (False, True)]
+    results = {}
+    for mode, liquid, visuals in runs:
+        robot = " (original robot meshes)" if visuals == "original" else ""
+        name = f"{mode}{'+liquid' if liquid else ''}{robot}"
+        results[name] = env_steps_per_second(mode, args.steps, liquid, visuals)
+    rates = {name: rate for name, (rate, _) in results.items()}
     base = next(iter(rates.values()))
-    print("| obs mode | control steps/s | ratio to the first row |\n|---|---|---|")
-    for mode, rate in rates.items():
-        print(f"| {mode} | {rate:.1f} | {rate / base:.2f} |")
+    print("| obs mode | control steps/s | ratio to the first row | reset s |\n|---|---|---|---|")
+    for name, (rate, reset_s) in results.items():
+        print(f"| {name} | {rate:.1f} | {rate / base:.3f} | {reset_s:.2f} |")
     builds = asset_build_seconds(args.cups_per_family)
     print("\n| cup family | build (cold cache) ms | load (warm cache) ms |\n|---|---|---|")
     for family, t in builds.items():
         print(f"| {family} | {1e3 * t['cold_s']:.0f} | {1e3 * t['cached_s']:.1f} |")
-    print(json.dumps({"env_steps_per_s": rates, "asset_build": builds}))
+    print(json.dumps({"env_steps_per_s": rates,
+                      "reset_s": {name: r for name, (_, r) in results.items()},
+                      "asset_build": builds}))
 
 
 if __name__ == "__main__":

@@ -208,6 +208,7 @@ class PBFFluid:
         self.table_size = E * self.row_w * self.row_yz**2
         self.max_boxes = int(max_boxes)
         self.is_cpu = self.arch == ti.cpu
+        self.serial_small_loops = self.is_cpu and E <= 8
 
         # ------------------------------------------------------------ geometry per env
         nvin = max([int(profile_capacity)] + [len(c.inner_polyline()) for c in cavities])
@@ -851,9 +852,21 @@ class PBFFluid:
         idx = np.arange(self.num_envs) if envs is None else np.asarray(envs)
         self._mark_rebuild(idx.astype(np.int32))
 
-    # ================================================================== step-end reduction
+    # ================================================================== per-step small kernels
+    # On CPU a parallel loop costs ~45 us to hand to Taichi's thread pool on this VM (measured),
+    # more than these loops' work for a few envs: they run serially on the calling thread then.
+    @ti.kernel
+    def _upload_poses(self, poses: ti.types.ndarray(dtype=ti.f32, ndim=4)):
+        ti.loop_config(serialize=ti.static(self.serial_small_loops))
+        for s, e in ti.ndrange(poses.shape[0], poses.shape[1]):
+            m = ti.Matrix.zero(ti.f32, 3, 4)
+            for a, b in ti.static(ti.ndrange(3, 4)):
+                m[a, b] = poses[s, e, a, b]
+            self.poseT[s, e] = m
+
     @ti.kernel
     def _reduce(self, out: ti.types.ndarray(dtype=ti.f32, ndim=2)):
+        ti.loop_config(serialize=ti.static(self.serial_small_loops))
         for e in range(self.num_envs):
             f = ti.Vector([0.0, 0.0, 0.0])
             tq = ti.Vector([0.0, 0.0, 0.0])
@@ -1045,7 +1058,7 @@ class PBFFluid:
             orig[k] = (1.0 - a) * prev[:, :3] + a * poses[:, :3]
         rots[n + 1:] = rots[n]
         orig[n + 1:] = orig[n]
-        self.poseT.from_numpy(np.concatenate([rots, orig[..., None]], axis=-1))
+        self._upload_poses(np.ascontiguousarray(np.concatenate([rots, orig[..., None]], axis=-1)))
         h = dt / n
         for k in range(n):
             self._substep(k, h)

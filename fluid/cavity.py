@@ -188,11 +188,14 @@ class CupCavity:
         """Particle centres (M, 3) in the cavity frame for a liquid filled to ``fill_height``.
 
         The particle count is chosen so that M * spacing^3 equals the cavity volume below
-        ``fill_height`` (so the settled free surface sits at ``fill_height``).  Particles are taken
-        from a cubic lattice, layer by layer from the floor, keeping half a spacing from every wall;
-        because the lattice cannot fill the thin ring next to a curved wall, the top layers start a
-        little above ``fill_height`` and settle down.  A tiny deterministic jitter (fraction of the
-        spacing) breaks the lattice symmetry.
+        ``fill_height`` (so the settled free surface sits at ``fill_height``).  Particles are
+        seeded layer by layer from the floor (layers at (k + 1/2) spacing), each layer on
+        concentric rings one spacing apart, the outermost half a spacing from the wall, about
+        one spacing apart along each ring: every particle then stands for a spacing^2 patch of
+        the layer right up to the wall, which is what the solver's wall density term assumes.
+        (A square lattice cut by a round wall leaves a ring it cannot fill: its columns stood
+        10-20% too tall and collapsed after reset, and the splash of a high fill reached the
+        rim.)  A tiny deterministic jitter (fraction of the spacing) breaks the symmetry.
         """
         s = float(spacing)
         target = int(round(self.volume_below(fill_height) / s**3))
@@ -201,26 +204,17 @@ class CupCavity:
                 f"fill_height={fill_height} m holds no particle at spacing {s} m; use a larger "
                 "fill height or a finer spacing"
             )
-        n_r = int(np.ceil(self.max_radius / s)) + 1
-        ij = (np.arange(-n_r, n_r) + 0.5) * s
-        n_z = int(np.floor(self.rim_height / s))
-        zs = (np.arange(n_z) + 0.5) * s
-        gx, gy = np.meshgrid(ij, ij, indexing="ij")
-        gx, gy = gx.reshape(-1), gy.reshape(-1)
-        rr = np.hypot(gx, gy)
         chosen: list[NDArray[np.float64]] = []
         count = 0
-        for z in zs:
+        golden = np.pi * (3.0 - np.sqrt(5.0))
+        for k, z in enumerate((np.arange(int(np.floor(self.rim_height / s))) + 0.5) * s):
             if z > self.rim_height - 0.5 * s:
                 break
-            layer = np.stack([gx, gy, np.full_like(gx, z)], axis=1)
-            d = self.sdf(layer, open_top=True)
-            keep = d <= -0.5 * s + 1e-9
-            layer = layer[keep]
-            # Centre-first order so a partial top layer stays axisymmetric-ish.
-            layer = layer[np.lexsort((np.arctan2(layer[:, 1], layer[:, 0]), rr[keep]))]
+            layer = self._ring_layer(z, s, phase=k * golden)
+            if len(layer) == 0:
+                continue
             take = min(len(layer), target - count)
-            chosen.append(layer[:take])
+            chosen.append(layer[:take])  # centre first: a partial top layer stays centred
             count += take
             if count >= target:
                 break
@@ -233,3 +227,29 @@ class CupCavity:
         rng = np.random.default_rng(seed)
         pts = pts + rng.uniform(-jitter * s, jitter * s, size=pts.shape)
         return pts
+
+    def _ring_layer(self, z: float, s: float, phase: float) -> NDArray[np.float64]:
+        """One seeding layer at height ``z``: rings inside the radius where the cavity wall is
+        half a spacing away, innermost first; empty if no point of the layer is that far."""
+        def depth(r: float) -> float:
+            return -float(self.sdf(np.array([[r, 0.0, z]]), open_top=True)[0])
+
+        if depth(0.0) < 0.5 * s - 1e-9:
+            return np.zeros((0, 3))
+        lo, hi = 0.0, self.max_radius
+        for _ in range(40):  # the outermost ring radius: depth(r) = s / 2
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if depth(mid) >= 0.5 * s else (lo, mid)
+        radii = np.arange(lo, 0.5 * s - 1e-9, -s)  # rings of width s, outermost first
+        core = (radii[-1] if len(radii) else lo + s) - 0.5 * s  # disc left inside the rings
+        rings = [(0.0 if n == 1 else 0.5 * core, n)
+                 for n in [int(round(np.pi * core * core / (s * s)))] if n > 0]
+        rings += [(r, max(1, int(round(2.0 * np.pi * r / s)))) for r in radii[::-1]]
+        points = []
+        for j, (r, n) in enumerate(rings):
+            angles = phase + 0.5 * j + 2.0 * np.pi * np.arange(n) / n
+            points.append(np.stack([r * np.cos(angles), r * np.sin(angles),
+                                    np.full(n, z)], axis=1))
+        layer = np.concatenate(points, axis=0)
+        # A wall bending over the layer (a neck) may come nearer than the local radius says.
+        return layer[self.sdf(layer, open_top=True) <= -0.5 * s + 1e-9]

@@ -149,3 +149,32 @@ def test_spill_when_tipped_and_not_when_gentle(cup_sim: fluid.PBFFluid, settled_
     x = cup_sim.positions()[0]
     assert np.nanmin(x[:, 2]) >= -0.2 - 1e-4  # spilled liquid rests on the floor plane
     cup_sim.set_obstacles(np.zeros((1, 0, 6)), floor_height=-1e3)
+
+
+def test_seeding_fills_each_layer_up_to_the_wall() -> None:
+    """Seeded columns stand at volume / cross-section, so the liquid does not collapse after
+    reset. The old square-lattice seeding left a ring by a round wall unfilled and stood
+    12-18% too tall in these cups."""
+    s = 0.005
+    cups = [fluid.CupCavity.cylinder(0.035, 0.10), fluid.CupCavity.cylinder(0.045, 0.13),
+            fluid.CupCavity.from_profile([0.028, 0.038], [0.0, 0.12])]  # a tapered glass
+    for cavity in cups:
+        fill = 0.06
+        points = cavity.lattice_fill(fill, s)
+        assert len(points) == round(cavity.volume_below(fill) / s**3)
+        assert np.all(cavity.sdf(points, open_top=True) <= -0.5 * s + 0.02 * s)
+        # Layers one spacing apart, particles about one spacing apart within each layer.
+        tree_d = np.linalg.norm(points[:, None] - points[None], axis=2)
+        np.fill_diagonal(tree_d, np.inf)
+        assert tree_d.min() > 0.7 * s
+        # Particles per full layer = layer area / s^2, the wall ring included: the seeded
+        # column height (volume-weighted) is the fill height.
+        z = points[:, 2]
+        full = z < z.max() - s
+        layers = np.unique(np.round(z[full] / s - 0.5))
+        for k in layers[::4]:
+            zk = (k + 0.5) * s
+            area = np.pi * float(cavity.radius_at(zk)) ** 2
+            count = np.sum(np.abs(z - zk) < 0.25 * s)
+            assert abs(count * s * s - area) < 0.04 * area, (k, count * s * s, area)
+        assert z.max() < fill + s  # at most a partial layer above

@@ -165,3 +165,21 @@ def test_no_leak_hard_shake(cup_sim: fluid.PBFFluid) -> None:
     # Determinism on CPU: serial counting sort => identical neighbour order => identical sums.
     pos2, _ = run()
     np.testing.assert_array_equal(pos1, pos2)
+
+
+def test_no_collapse_or_splash_after_reset(cup_sim: fluid.PBFFluid) -> None:
+    """Right after reset the column already stands at volume / cross-section: it settles by
+    the solver's hydrostatic compression only (a few %), with no splash towards the rim."""
+    cup_sim.reset(identity_pose())
+    n = int(cup_sim.num_active()[0])
+    h_expected = n * SPACING**3 / (np.pi * RADIUS**2)
+    x = _active(cup_sim.positions()[0])
+    assert abs(2.0 * (x[:, 2].mean() - OFFSET) - h_expected) < 0.02 * h_expected
+    top = []
+    for _ in range(30):
+        cup_sim.step(identity_pose(), DT)
+        top.append(_active(cup_sim.positions()[0])[:, 2].max() - OFFSET)
+    # The old seeding stood 18% too tall and fell by a centimetre; its splash rose above it.
+    assert max(top) < h_expected + SPACING, (max(top), h_expected)
+    x = _active(cup_sim.positions()[0])
+    assert 2.0 * (x[:, 2].mean() - OFFSET) > 0.94 * h_expected

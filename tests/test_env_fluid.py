@@ -152,3 +152,40 @@ def test_sloshing_force_is_small_at_rest_and_appears_when_the_cup_is_jolted(liqu
     base.cup.set_linear_velocity(torch.tensor([[0.6, 0.0, 0.0]]))
     _hold(liquid_env, 1)
     assert np.linalg.norm(base.liquid._slosh[0]) > 0.1 * weight
+
+
+def test_sloshing_torque_of_a_tilted_cup_at_rest_tips_it_further(liquid_env):
+    """Held still at 20 degrees, the liquid's centre lies downhill of the rigid cylinder that
+    the cup body carries: the sloshing torque is (l_liquid - l_rigid) x m g, about the tilt
+    axis and in its sense, and the shift matches R^2 sin(theta) / (4 H) for a near-cylinder."""
+    import sapien
+
+    base = liquid_env.unwrapped
+    liquid_env.reset(seed=0, options={"config_index": 0})
+    asset = base.scene_builder.cup_assets[0]
+    assert asset.params.family == "can"
+    fill = base.scene_builder.fill_heights[0]
+    theta = np.deg2rad(20.0)
+    pose = base.cup.pose.raw_pose.numpy().astype(np.float64).copy()
+    pose[0, 3:] = [np.cos(theta / 2), np.sin(theta / 2), 0.0, 0.0]  # about +x
+    body = base.cup._objs[0].find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+    com = np.array((sapien.Pose(pose[0, :3], pose[0, 3:]) * body.cmass_local_pose).p)[None]
+    liquid = base.liquid
+    liquid.reset(pose, [0], np.array([fill]))
+    torques, shifts = [], []
+    rigid_com = pose[0, :3] + fluid.quat_to_matrix(pose[:, 3:])[0] @ liquid.rigid_liquid_com[0]
+    for step in range(80):
+        liquid.step(pose, 0.01)
+        _, torque = liquid.sloshing_wrench(np.zeros((1, 3)), pose, com, 0.01)
+        if step >= 50:
+            x = liquid.positions()[0]
+            torques.append(torque[0])
+            shifts.append(np.nanmean(x, axis=0) - rigid_com)
+    torque, shift = np.mean(torques, axis=0), np.mean(shifts, axis=0)
+    weight = np.array([0.0, 0.0, -9.81 * liquid.sim.liquid_mass()[0]])
+    expected = np.cross(shift, weight)
+    assert torque[0] > 0 and abs(torque[0] - expected[0]) < 0.15 * abs(expected[0]), \
+        (torque, expected)
+    assert np.all(np.abs(torque[1:]) < 0.2 * abs(expected[0]))
+    radius = float(np.interp(fill, asset.cavity_heights, asset.cavity_radii))
+    assert -shift[1] == pytest.approx(radius**2 * np.sin(theta) / (4 * fill), rel=0.3)

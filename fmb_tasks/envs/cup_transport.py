@@ -106,7 +106,8 @@ class CupTransportEnv(BaseEnv):
         self.fluid_enabled = bool(fluid)
         self.particle_spacing = float(particle_spacing)
         # The liquid's mass is always carried by the cup body; with two-way coupling the
-        # low-pass-filtered sloshing force (see CupLiquid.sloshing_force) is applied as well.
+        # low-pass-filtered sloshing force and torque (see CupLiquid.sloshing_wrench) are
+        # applied as well.
         self.fluid_two_way = bool(fluid_two_way)
         # Draw the particles into the RGB observations too (videos always show them).
         self.liquid_in_sensors = bool(liquid_in_sensors)
@@ -233,7 +234,8 @@ class CupTransportEnv(BaseEnv):
             boxes = np.array([[*c.platform_center_xy, c.platform_height / 2, c.platform_half_size,
                                c.platform_half_size, c.platform_height / 2]
                               for c in self.episode_configs])
-            self.liquid.load(assets, boxes, self.scene_builder.liquid_masses)
+            self.liquid.load(assets, boxes, self.scene_builder.liquid_masses,
+                             self.scene_builder.fill_heights)
         # A reset to saved env states skips _initialize_episode; keep the per-episode tensors
         # consistent with the scene that was just built in that case too.
         self._refresh_pose_tensors()
@@ -294,9 +296,12 @@ class CupTransportEnv(BaseEnv):
         velocity = self.cup.linear_velocity
         acceleration = ((velocity - self._cup_velocity) / dt).cpu().numpy()
         self._cup_velocity = velocity.clone()
-        force = self.liquid.sloshing_force(acceleration, dt)
         body = self.cup._objs[0].find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
-        body.add_force_torque(force[0].tolist(), [0.0, 0.0, 0.0])
+        pose = self.cup.pose.raw_pose.cpu().numpy().astype(np.float64)
+        com = (body.entity_pose * body.cmass_local_pose).p
+        force, torque = self.liquid.sloshing_wrench(acceleration, pose,
+                                                    np.asarray(com, np.float64)[None], dt)
+        body.add_force_torque(force[0].tolist(), torque[0].tolist())
 
     def _after_simulation_step(self) -> None:
         super()._after_simulation_step()

@@ -13,6 +13,7 @@ from functools import lru_cache
 import numpy as np
 
 import fluid
+from fluid.pose import quat_to_matrix
 from fmb_tasks.assets.cups import CupAsset, build_cup_asset
 from fmb_tasks.splits import FILL_FRACTION_RANGE, cup_instances
 
@@ -65,11 +66,16 @@ class CupLiquid:
         self._slosh = np.zeros((num_envs, 3))
 
     def load(self, assets: list[CupAsset], platform_boxes: np.ndarray,
-             rigid_liquid_masses: list[float]) -> None:
+             rigid_liquid_masses: list[float], rigid_fill_heights: list[float]) -> None:
         """New cups and platforms after a scene rebuild. ``platform_boxes``: (E, 6);
-        ``rigid_liquid_masses``: the liquid mass each cup body was built to carry (kg)."""
+        ``rigid_liquid_masses``: the liquid mass each cup body was built to carry (kg), as a
+        solid cylinder filled to ``rigid_fill_heights`` (m above the inner floor)."""
         self.assets = assets
         self.rigid_liquid_mass = np.asarray(rigid_liquid_masses, dtype=np.float64)[:, None]
+        # Where the rigid model puts that mass: the cylinder's centre, in the cup frame.
+        self.rigid_liquid_com = np.array(
+            [[0.0, 0.0, a.cavity_floor_z + 0.5 * f] for a, f in zip(assets, rigid_fill_heights)])
+        self._slosh_torque = np.zeros((len(assets), 3))
         self.sim.set_cavities([cavity_of(a) for a in assets],
                               np.array([a.cavity_floor_z for a in assets]))
         # Spilled liquid lands on the table top (z = 0) or on the platform.
@@ -78,23 +84,40 @@ class CupLiquid:
     def reset(self, cup_poses: np.ndarray, env_idx: list[int], fills: np.ndarray) -> None:
         full = len(env_idx) == self.num_envs
         self._slosh[env_idx] = 0.0
+        self._slosh_torque[env_idx] = 0.0
         self.sim.reset(cup_poses, env_idx=None if full else env_idx, fill_height=fills)
 
     def step(self, cup_poses: np.ndarray, dt: float) -> None:
         self.sim.step(cup_poses, dt)
 
-    def sloshing_force(self, cup_acceleration: np.ndarray, dt: float) -> np.ndarray:
-        """Force (E, 3) of the liquid on the cup beyond what the rigid model already applies.
+    def sloshing_wrench(self, cup_acceleration: np.ndarray, cup_poses: np.ndarray,
+                        body_com: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Force and torque (E, 3 each, world frame, torque about the body's centre of mass
+        ``body_com`` (E, 3)) of the liquid on the cup beyond what the rigid model applies.
 
-        The cup body carries the liquid's mass, so PhysX applies the weight and the inertia of
-        a liquid moving rigidly with the cup, -m (a - g). Only the remainder, the sloshing, is
-        applied as an external force. The liquid's torque is not applied yet.
+        The cup body carries the liquid's mass as a rigid cylinder, so PhysX already applies
+        the weight and the inertia of a liquid moving rigidly with the cup: the force
+        F_rigid = -m (a - g) at the cylinder's centre l. Only the remainder, the sloshing, is
+        applied: F_fluid - F_rigid, and the fluid's torque about the centre of mass c minus
+        (l - c) x F_rigid. In a tilted cup at rest this is (l_liquid - l) x m g: the liquid's
+        centre moving downhill tips the cup further. The rigid cylinder's own rotational
+        inertia (I alpha + w x I w, ~1e-3 N m at these sizes) is left in the rigid model.
+        Both are low-pass filtered with SLOSH_FILTER_TAU.
         """
+        wrench = self.sim.cup_wrench()  # force, and torque about the cup frame's origin
         # The rigid body keeps the mass it was built with, spilled or not; subtract exactly what
         # PhysX applies for it.
-        raw = self.sim.cup_wrench()[:, :3] + self.rigid_liquid_mass * (cup_acceleration - GRAVITY)
-        self._slosh += dt / (SLOSH_FILTER_TAU + dt) * (raw - self._slosh)
-        return self._slosh.copy()
+        rigid_force = -self.rigid_liquid_mass * (cup_acceleration - GRAVITY)
+        raw_force = wrench[:, :3] - rigid_force
+        origin = cup_poses[:, :3]
+        rigid_com = origin + np.einsum("eij,ej->ei", quat_to_matrix(cup_poses[:, 3:]),
+                                       self.rigid_liquid_com)
+        raw_torque = (wrench[:, 3:] - np.cross(body_com - origin, wrench[:, :3])
+                      - np.cross(rigid_com - body_com, rigid_force))
+        gain = dt / (SLOSH_FILTER_TAU + dt)
+        self._slosh += gain * (raw_force - self._slosh)
+        self._slosh_torque += gain * (raw_torque - self._slosh_torque)
+        return self._slosh.copy(), self._slosh_torque.copy()
 
     def spilled_fraction(self) -> np.ndarray:
         return self.sim.spilled_fraction()

@@ -30,7 +30,7 @@ Solver (``PBFFluid``)
       relaxation epsilon = 0.05 x the rest-lattice sum |grad C|^2, tensile term
       s_corr = -k (W(r)/W(0.2 h))^4 / G0 with k = 0.1 (G0 = rest-lattice sum |grad C|^2, which
       makes k scale free; the raw-SI k = 0.1 of the paper would be meaningless at h = 1 cm), XSPH
-      viscosity c = 0.01, no vorticity confinement.
+      viscosity c = 0.01, vorticity confinement off by default (``vorticity_epsilon``).
     * Walls: liquid in the cup is kept half a spacing inside the open cavity; the wall's missing
       density is added analytically (tabulated virtual-lattice half space, nearest wall only), so
       the settled free surface sits at volume / cross-section (within ~4 %).

@@ -72,6 +72,11 @@ class PBFFluid:
         max_substep_dt: cap on the substep (s); keeps gravity compression per substep small.
         smoothing_ratio: kernel radius h / s.
         xsph_viscosity: XSPH coefficient c (dimensionless, weights normalised to sum ~1).
+        vorticity_epsilon: vorticity confinement strength (m/s), 0 = off (default). Each
+            liquid particle is accelerated by epsilon * (N x omega), omega the SPH curl of the
+            velocity and N the unit gradient of |omega| (Macklin & Mueller 2013, eq. 15-16),
+            which returns rotation lost to XSPH and the solver's damping. Off by default: the
+            task's transports are slow and the term adds energy; one extra neighbour loop.
         relaxation: constraint-force-mixing epsilon as a fraction of the rest-lattice
             sum |grad C|^2 (scale free, so the same value works at any spacing).
         scorr_k, scorr_dq, scorr_n: tensile-instability term of Macklin & Mueller, scaled by the
@@ -97,6 +102,7 @@ class PBFFluid:
         max_substep_dt: float = 1.0 / 300.0,
         smoothing_ratio: float = 2.0,
         xsph_viscosity: float = 0.01,
+        vorticity_epsilon: float = 0.0,
         relaxation: float = 0.05,
         scorr_k: float = 0.1,
         scorr_dq: float = 0.2,
@@ -181,6 +187,10 @@ class PBFFluid:
         self.w_dq = self.c_poly6 * (h * h - (scorr_dq * h) ** 2) ** 3
         self.scorr_n = int(scorr_n)
         self.xsph = float(xsph_viscosity)
+        if not math.isfinite(vorticity_epsilon) or vorticity_epsilon < 0:
+            raise ValueError(f"vorticity_epsilon must be finite and >= 0 (m/s), got "
+                             f"{vorticity_epsilon}")
+        self.vorticity = float(vorticity_epsilon)
         self.margin = 0.5 * s  # particle centres keep half a spacing from every surface
         self.max_dp = 0.5 * s  # per-iteration correction cap (robustness under hard shakes)
         self.friction = 0.5  # tangential displacement kept on floor/box/outer-wall contact
@@ -231,6 +241,7 @@ class PBFFluid:
         self.pos = ti.Vector.field(3, ti.f32, N)
         self.vel = ti.Vector.field(3, ti.f32, N)
         self.vtmp = ti.Vector.field(3, ti.f32, N)
+        self.omega = ti.Vector.field(3, ti.f32, N if vorticity_epsilon > 0 else 1)  # SPH curl
         self.pp0 = ti.Vector.field(3, ti.f32, N)  # predicted position before any projection
         self.pA = ti.Vector.field(3, ti.f32, N)
         self.pB = ti.Vector.field(3, ti.f32, N)
@@ -723,15 +734,42 @@ class PBFFluid:
                 if st == IN_CUP or st == SPILLED:
                     pi = pf[i]
                     acc = ti.Vector([0.0, 0.0, 0.0])
+                    curl = ti.Vector([0.0, 0.0, 0.0])
                     for n in range(self.nbc[i]):
                         j = self.nb[i, n]
                         dv = pi - pf[j]
                         r2 = dv.dot(dv)
                         if r2 < self.h * self.h:
                             acc += (self.vtmp[j] - vi) * self.w_poly(r2)
+                            if ti.static(self.vorticity > 0):
+                                if r2 > 1e-14:
+                                    g = self.grad_spiky(dv, ti.sqrt(r2))
+                                    # sum (v_i - v_j) x grad_i W_ij estimates +curl v
+                                    curl += (vi - self.vtmp[j]).cross(g)
+                    if ti.static(self.vorticity > 0):
+                        self.omega[i] = curl
                     vi += self.xsph * acc
+                elif ti.static(self.vorticity > 0):
+                    self.omega[i] = ti.Vector([0.0, 0.0, 0.0])
                 self.vel[i] = vi
                 self.pos[i] = pf[i]
+        # ---- 8. vorticity confinement (compiled only when enabled)
+        if ti.static(self.vorticity > 0):
+            for i in range(self.N):
+                st = self.state[i]
+                if st == IN_CUP or st == SPILLED:
+                    pi = pf[i]
+                    wi = self.omega[i].norm()
+                    eta = ti.Vector([0.0, 0.0, 0.0])
+                    for n in range(self.nbc[i]):
+                        j = self.nb[i, n]
+                        dv = pi - pf[j]
+                        r2 = dv.dot(dv)
+                        if r2 < self.h * self.h and r2 > 1e-14:
+                            eta += (self.omega[j].norm() - wi) * self.grad_spiky(dv, ti.sqrt(r2))
+                    en = eta.norm()
+                    if en > 1e-9:
+                        self.vel[i] += dt * self.vorticity * (eta / en).cross(self.omega[i])
 
     @ti.func
     def finish(self, i: ti.i32, st: ti.i32, e: ti.i32, p, s: ti.i32, dt: ti.f32):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import fluid
 from fluid._sph import poly6
@@ -183,3 +184,55 @@ def test_no_collapse_or_splash_after_reset(cup_sim: fluid.PBFFluid) -> None:
     assert max(top) < h_expected + SPACING, (max(top), h_expected)
     x = _active(cup_sim.positions()[0])
     assert 2.0 * (x[:, 2].mean() - OFFSET) > 0.94 * h_expected
+
+
+def _swirl(state: dict, omega: float) -> dict:
+    """The settled state with the liquid in rigid rotation omega (rad/s) about the cup axis."""
+    state = {k: np.array(v) for k, v in state.items()}
+    x = state["positions"][0]
+    v = np.zeros_like(x)
+    v[:, 0], v[:, 1] = -omega * x[:, 1], omega * x[:, 0]
+    state["velocities"] = np.nan_to_num(v)[None].astype(np.float32)
+    return state
+
+
+def _angular_momentum(sim: fluid.PBFFluid) -> float:
+    x, v = sim.positions()[0], sim.velocities()[0]
+    m = ~np.isnan(x[:, 0])
+    return float(np.mean(x[m, 0] * v[m, 1] - x[m, 1] * v[m, 0]))
+
+
+def test_vorticity_confinement_is_off_by_default_and_feeds_rotation(cup_sim, settled_state):
+    with pytest.raises(ValueError, match="vorticity_epsilon"):
+        fluid.PBFFluid(fluid.CupCavity.cylinder(RADIUS, 0.10), vorticity_epsilon=-1.0)
+    assert cup_sim.vorticity == 0.0
+    omega = 6.0
+    start = _swirl(settled_state, omega)
+    l0 = float(np.nanmean(start["positions"][0, :, 0] ** 2 + start["positions"][0, :, 1] ** 2)
+               * omega)
+    confined = fluid.PBFFluid(fluid.CupCavity.cylinder(RADIUS, 0.10, wall_thickness=0.003),
+                              num_envs=1, fill_height=0.05, particle_spacing=SPACING,
+                              cavity_offset=OFFSET, vorticity_epsilon=0.05)
+    final = {}
+    for name, sim in (("off", cup_sim), ("on", confined)):
+        sim.load_state_dict(start)
+        sim.step(identity_pose(), DT)
+        if name == "on":
+            # The SPH curl of a rigid rotation is 2 omega along the axis (interior particles;
+            # at walls and the free surface the neighbourhood is cut and the estimate drops).
+            x = sim.positions()[0]
+            w = sim.omega.to_numpy()[: len(x)]
+            r = np.hypot(x[:, 0], x[:, 1])
+            inner = (r < RADIUS - sim.h) & (x[:, 2] - OFFSET > sim.h) & (x[:, 2] - OFFSET < 0.03)
+            assert inner.sum() > 30
+            assert np.median(w[inner, 2]) == pytest.approx(2 * omega, rel=0.15)
+            assert np.median(np.abs(w[inner, :2])) < 0.1 * 2 * omega
+        for _ in range(39):
+            sim.step(identity_pose(), DT)
+        assert sim.spilled_fraction()[0] == 0.0
+        assert not np.isnan(sim.velocities()[0][~np.isnan(sim.positions()[0][:, 0])]).any()
+        final[name] = _angular_momentum(sim)
+    # Without it, XSPH and the solver slowly damp the swirl; with it, rotation is fed back
+    # (strongly at this epsilon: the reason it is off by default).
+    assert final["off"] < l0
+    assert final["on"] > l0

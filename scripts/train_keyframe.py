@@ -51,6 +51,7 @@ def main(args: Args) -> None:
                    device=args.device, progress=True, log=print)
     if result.metrics:
         print(format_metrics(result.metrics))
+        args.out.mkdir(parents=True, exist_ok=True)  # a resumed, finished run trained nothing
         (args.out / "metrics.json").write_text(json.dumps(result.metrics, indent=2))
     print(f"checkpoint: {result.checkpoint}")
 

@@ -73,7 +73,9 @@ class CupTransportEnv(BaseEnv):
       "original" is mani-skill's own panda_wristcam.
     """
 
-    SUPPORTED_ROBOTS = ["panda_wristcam"]
+    ROBOT_UIDS = ("panda_wristcam",)
+    # What ManiSkill sees as robot_uids is the agent class of the chosen robot_visuals.
+    SUPPORTED_ROBOTS = [*ROBOT_UIDS, *ROBOT_VISUALS.values()]
     SUPPORTED_REWARD_MODES = ("dense", "normalized_dense", "sparse", "none")
     agent: PandaWristCam
 
@@ -93,8 +95,8 @@ class CupTransportEnv(BaseEnv):
         **kwargs: Any,
     ) -> None:
         check_split(split)
-        if robot_uids not in self.SUPPORTED_ROBOTS:
-            raise ValueError(f"unsupported robot {robot_uids!r}; valid: {self.SUPPORTED_ROBOTS}")
+        if robot_uids not in self.ROBOT_UIDS:
+            raise ValueError(f"unsupported robot {robot_uids!r}; valid: {list(self.ROBOT_UIDS)}")
         if robot_visuals not in ROBOT_VISUALS:
             raise ValueError(f"unknown robot_visuals {robot_visuals!r}; valid: "
                              f"{list(ROBOT_VISUALS)}")

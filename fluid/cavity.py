@@ -207,10 +207,12 @@ class CupCavity:
         chosen: list[NDArray[np.float64]] = []
         count = 0
         golden = np.pi * (3.0 - np.sqrt(5.0))
-        for k, z in enumerate((np.arange(int(np.floor(self.rim_height / s))) + 0.5) * s):
-            if z > self.rim_height - 0.5 * s:
-                break
-            layer = self._ring_layer(z, s, phase=k * golden)
+        zs = (np.arange(int(np.floor(self.rim_height / s))) + 0.5) * s
+        zs = zs[zs <= self.rim_height - 0.5 * s]
+        for k, (z, outer) in enumerate(zip(zs, self._outer_ring_radii(zs, s))):
+            if np.isnan(outer):
+                continue
+            layer = self._ring_layer(z, outer, s, phase=k * golden)
             if len(layer) == 0:
                 continue
             take = min(len(layer), target - count)
@@ -228,20 +230,26 @@ class CupCavity:
         pts = pts + rng.uniform(-jitter * s, jitter * s, size=pts.shape)
         return pts
 
-    def _ring_layer(self, z: float, s: float, phase: float) -> NDArray[np.float64]:
-        """One seeding layer at height ``z``: rings inside the radius where the cavity wall is
-        half a spacing away, innermost first; empty if no point of the layer is that far."""
-        def depth(r: float) -> float:
-            return -float(self.sdf(np.array([[r, 0.0, z]]), open_top=True)[0])
+    def _outer_ring_radii(self, zs: NDArray[np.float64], s: float) -> NDArray[np.float64]:
+        """Per layer height, the radius at which the cavity wall is half a spacing away
+        (bisection, all layers at once: it runs at every reset); NaN where even the axis is
+        nearer than that to a surface."""
+        def depth(r: NDArray[np.float64]) -> NDArray[np.float64]:
+            return -self.sdf(np.stack([r, np.zeros_like(r), zs], axis=1), open_top=True)
 
-        if depth(0.0) < 0.5 * s - 1e-9:
-            return np.zeros((0, 3))
-        lo, hi = 0.0, self.max_radius
-        for _ in range(40):  # the outermost ring radius: depth(r) = s / 2
+        lo, hi = np.zeros_like(zs), np.full_like(zs, self.max_radius)
+        for _ in range(40):
             mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if depth(mid) >= 0.5 * s else (lo, mid)
-        radii = np.arange(lo, 0.5 * s - 1e-9, -s)  # rings of width s, outermost first
-        core = (radii[-1] if len(radii) else lo + s) - 0.5 * s  # disc left inside the rings
+            deep = depth(mid) >= 0.5 * s
+            lo, hi = np.where(deep, mid, lo), np.where(deep, hi, mid)
+        return np.where(depth(np.zeros_like(zs)) < 0.5 * s - 1e-9, np.nan, lo)
+
+    def _ring_layer(self, z: float, outer: float, s: float,
+                    phase: float) -> NDArray[np.float64]:
+        """One seeding layer at height ``z``: rings of width s from radius ``outer`` inwards,
+        innermost first."""
+        radii = np.arange(outer, 0.5 * s - 1e-9, -s)  # outermost first
+        core = (radii[-1] if len(radii) else outer + s) - 0.5 * s  # disc left inside the rings
         rings = [(0.0 if n == 1 else 0.5 * core, n)
                  for n in [int(round(np.pi * core * core / (s * s)))] if n > 0]
         rings += [(r, max(1, int(round(2.0 * np.pi * r / s)))) for r in radii[::-1]]

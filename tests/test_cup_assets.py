@@ -283,3 +283,28 @@ def test_bad_inputs_name_valid_choices() -> None:
         _straight(height=float("nan")).validate()
     with pytest.raises(ValueError):
         build_cup_asset(_straight(top_radius=0.05))
+
+
+def test_cache_entries_are_built_atomically_and_broken_ones_replaced(tmp_path: Path) -> None:
+    from fmb_tasks.assets.cache import build_atomically
+
+    def complete(d: Path) -> bool:
+        return (d / "done").is_file()
+
+    def write(d: Path) -> None:
+        (d / "data").write_text("new")
+        (d / "done").write_text("")
+
+    final = tmp_path / "entry"
+    final.mkdir()
+    (final / "data").write_text("half-written")  # no marker: broken
+    build_atomically(final, write, complete)
+    assert (final / "data").read_text() == "new"
+    build_atomically(final, lambda d: pytest.fail("rebuilt a complete entry"), complete)
+
+    def crash(d: Path) -> None:
+        raise OSError("disk full")
+
+    with pytest.raises(OSError):
+        build_atomically(tmp_path / "other", crash, complete)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["entry"]  # no temporary left

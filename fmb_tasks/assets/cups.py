@@ -26,14 +26,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import shutil
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import trimesh
+
+from fmb_tasks.assets.cache import asset_cache_dir, build_atomically
 
 CUP_FAMILIES: tuple[str, ...] = ("tumbler", "pint_glass", "beer_mug", "stemless_wine", "can")
 
@@ -703,11 +702,6 @@ class CupAsset:
         return liquid_density * self.liquid_volume(fill_height)
 
 
-def _default_cache_dir() -> Path:
-    root = os.environ.get("FMB_ASSET_DIR")
-    return Path(root) / "cups" if root else Path.home() / ".cache" / "fmb" / "cups"
-
-
 def _cavity_profile(p: CupParams) -> tuple[np.ndarray, np.ndarray]:
     z = _z_samples(p, p.base_thickness, p.height, _CAVITY_SAMPLES)
     return inner_radius_at(p, z), z - p.base_thickness
@@ -781,34 +775,12 @@ def build_cup_asset(params: CupParams, cache_dir: Path | None = None) -> CupAsse
     missing) is rebuilt.
     """
     params.validate()
-    root = Path(cache_dir) if cache_dir is not None else _default_cache_dir()
-    root.mkdir(parents=True, exist_ok=True)
+    root = Path(cache_dir) if cache_dir is not None else asset_cache_dir("cups")
     final = root / f"{params.family}-{params.key()}"
+    build_atomically(final, lambda tmp: _write_asset(params, tmp),
+                     lambda d: _load_cached(d) is not None)
     cached = _load_cached(final)
-    if cached is None:
-        tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{final.name}-", dir=root))
-        try:
-            _write_asset(params, tmp)
-            try:
-                os.rename(tmp, final)
-            except OSError:
-                if _load_cached(final) is None:
-                    # A broken entry is in the way: move it aside (rename is atomic) and retry.
-                    trash = Path(tempfile.mkdtemp(prefix=f".trash-{final.name}-", dir=root))
-                    try:
-                        os.rename(final, trash / "old")
-                    except OSError:
-                        pass  # someone else moved it already
-                    shutil.rmtree(trash, ignore_errors=True)
-                    try:
-                        os.rename(tmp, final)
-                    except OSError:
-                        pass  # a concurrent builder won the race; its entry is used below
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-        cached = _load_cached(final)
-        if cached is None:
-            raise RuntimeError(f"failed to build cup asset in {final}")
+    assert cached is not None  # build_atomically raised otherwise
     parts, visual, intrusion = cached
     return _geometry(params, parts, visual, intrusion)
 

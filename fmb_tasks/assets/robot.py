@@ -25,13 +25,14 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import trimesh
 from mani_skill import PACKAGE_ASSET_DIR
 from mani_skill.agents.robots.panda.panda_wristcam import PandaWristCam
+
+from fmb_tasks.assets.cache import asset_cache_dir, build_atomically
 
 VISUAL_VERSION = 1
 SOURCE_DIR = Path(PACKAGE_ASSET_DIR) / "robots" / "panda"
@@ -82,10 +83,6 @@ def _decimate_glb(source: Path, target: Path, cell: float) -> None:
     scene.export(target)
 
 
-def _camera_box(collision_size: str) -> str:
-    return f'<box size="{collision_size}"/>'
-
-
 def _write_light_copy(directory: Path, cell: float) -> None:
     urdf = SOURCE_URDF.read_text()
     visual_dir = directory / "visual_light"
@@ -108,7 +105,7 @@ def _write_light_copy(directory: Path, cell: float) -> None:
     visual = re.search(r"<visual>.*?</visual>", block, re.S).group(0)
     material = re.search(r'<material name="[^"]*"/>', visual)
     new_visual = (f"<visual>\n      <origin {origin}/>\n      <geometry>\n        "
-                  f"{_camera_box(size)}\n      </geometry>\n      "
+                  f"<box size=\"{size}\"/>\n      </geometry>\n      "
                   f"{material.group(0) if material else ''}\n    </visual>")
     urdf = urdf.replace(block, block.replace(visual, new_visual))
     (directory / SOURCE_URDF.name).write_text(urdf)
@@ -119,11 +116,6 @@ def _write_light_copy(directory: Path, cell: float) -> None:
     (directory / "complete").write_text(f"{VISUAL_VERSION}\n")
 
 
-def _default_cache_dir() -> Path:
-    root = os.environ.get("FMB_ASSET_DIR")
-    return Path(root) / "robots" if root else Path.home() / ".cache" / "fmb" / "robots"
-
-
 def light_panda_urdf(cache_dir: Path | None = None, cell: float = DEFAULT_CELL) -> Path:
     """Path of the render-light ``panda_v3.urdf`` copy (built on first use, ~2 s).
 
@@ -132,21 +124,10 @@ def light_panda_urdf(cache_dir: Path | None = None, cell: float = DEFAULT_CELL) 
     """
     if cell <= 0:
         raise ValueError(f"cell must be a positive length in m, got {cell}")
-    root = Path(cache_dir) if cache_dir is not None else _default_cache_dir()
-    root.mkdir(parents=True, exist_ok=True)
+    root = Path(cache_dir) if cache_dir is not None else asset_cache_dir("robots")
     final = root / f"panda_v3_light-v{VISUAL_VERSION}-{cell * 1000:.2f}mm"
-    if not (final / "complete").is_file():
-        tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{final.name}-", dir=root))
-        try:
-            _write_light_copy(tmp, cell)
-            try:
-                os.rename(tmp, final)
-            except OSError:
-                if not (final / "complete").is_file():
-                    shutil.rmtree(final, ignore_errors=True)  # a broken entry: replace it
-                    os.rename(tmp, final)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+    build_atomically(final, lambda tmp: _write_light_copy(tmp, cell),
+                     lambda d: (d / "complete").is_file())
     return final / SOURCE_URDF.name
 
 

@@ -13,11 +13,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fmb_tasks.assets.cache import asset_cache_dir
+
 TEXTURE_SIZE = 512
-
-
-def _default_cache_dir() -> Path:
-    return Path(os.environ.get("FMB_ASSET_DIR", Path.home() / ".cache" / "fmb")) / "textures"
 
 
 def _smooth_noise(rng: np.random.Generator, size: int, scale: int) -> np.ndarray:
@@ -97,7 +95,7 @@ def texture_path(name: str, cache_dir: Path | None = None) -> Path:
     """Path of the PNG for ``name``, generating it on first use."""
     if name not in TEXTURES:
         raise ValueError(f"unknown texture {name!r}; valid textures: {', '.join(TEXTURES)}")
-    directory = Path(cache_dir) if cache_dir is not None else _default_cache_dir()
+    directory = Path(cache_dir) if cache_dir is not None else asset_cache_dir("textures")
     path = directory / f"{name}.png"
     if not path.exists():
         directory.mkdir(parents=True, exist_ok=True)

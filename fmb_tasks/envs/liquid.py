@@ -13,7 +13,6 @@ from functools import lru_cache
 import numpy as np
 
 import fluid
-from fluid.pose import quat_to_matrix
 from fmb_tasks.assets.cups import CupAsset, build_cup_asset
 from fmb_tasks.splits import FILL_FRACTION_RANGE, cup_instances
 
@@ -110,7 +109,7 @@ class CupLiquid:
         rigid_force = -self.rigid_liquid_mass * (cup_acceleration - GRAVITY)
         raw_force = wrench[:, :3] - rigid_force
         origin = cup_poses[:, :3]
-        rigid_com = origin + np.einsum("eij,ej->ei", quat_to_matrix(cup_poses[:, 3:]),
+        rigid_com = origin + np.einsum("eij,ej->ei", fluid.quat_to_matrix(cup_poses[:, 3:]),
                                        self.rigid_liquid_com)
         raw_torque = (wrench[:, 3:] - np.cross(body_com - origin, wrench[:, :3])
                       - np.cross(rigid_com - body_com, rigid_force))

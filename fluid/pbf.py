@@ -45,6 +45,7 @@ GRAVITY = 9.81  # m/s^2, along -z of the world frame
 
 # Particle states (i32 field).
 INACTIVE, IN_CUP, SPILLED, FROZEN = 0, 1, 2, 3
+PAIR_LOOPS = ("auto", "half", "full")
 
 
 
@@ -87,6 +88,12 @@ class PBFFluid:
         rest_speed, rest_substeps: spilled particles slower than ``rest_speed`` (m/s) for
             ``rest_substeps`` consecutive substeps are frozen.
         max_boxes: capacity of obstacle boxes per env.
+        pair_loops: how the neighbour sums run. "half" (CPU only): one thread walks the
+            particles in order and evaluates each pair once, adding its term to both particles
+            (the sums are symmetric or antisymmetric in i, j), so no loop is handed to the
+            thread pool.  "full": every particle sums over all its neighbours in parallel
+            loops, each pair evaluated twice (the GPU way).  "auto" (default) picks "half" on
+            CPU and "full" on CUDA.  Both give the same physics up to float rounding.
     """
 
     def __init__(
@@ -114,6 +121,7 @@ class PBFFluid:
         max_boxes: int = 8,
         particle_capacity: int = 0,
         profile_capacity: int = 0,
+        pair_loops: str = "auto",
     ) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
@@ -141,7 +149,16 @@ class PBFFluid:
             raise ValueError("solver_iterations, max_substeps must be >= 1; max_substep_dt > 0")
         if smoothing_ratio < 1.2 or smoothing_ratio > 3.0:
             raise ValueError("smoothing_ratio must be in [1.2, 3.0]")
+        if pair_loops not in PAIR_LOOPS:
+            raise ValueError(f"pair_loops must be one of {PAIR_LOOPS}, got {pair_loops!r}")
         self.arch = ensure_taichi(device)
+        if pair_loops == "auto":
+            pair_loops = "half" if self.arch == ti.cpu else "full"
+        if pair_loops == "half" and self.arch != ti.cpu:
+            raise ValueError('pair_loops="half" runs on one CPU thread; use "full" or "auto" '
+                             f"with device={device!r}")
+        self.pair_loops = pair_loops
+        self.half = pair_loops == "half"
         self.device = device
         self.num_envs = E
         self.cavities = cavities
@@ -215,7 +232,8 @@ class PBFFluid:
         # a search needs no cell check.
         self.row_w = 16
         self.row_yz = 8
-        self.table_size = E * self.row_w * self.row_yz**2
+        self.keys_per_env = self.row_w * self.row_yz**2
+        self.table_size = E * self.keys_per_env
         self.max_boxes = int(max_boxes)
         self.is_cpu = self.arch == ti.cpu
         self.serial_small_loops = self.is_cpu and E <= 8
@@ -247,6 +265,20 @@ class PBFFluid:
         self.pB = ti.Vector.field(3, ti.f32, N)
         self.bufs = [self.pA, self.pB]
         self.lam = ti.field(ti.f32, N)
+        # "half" pair loops (see half_pair_passes): rows in cell order per env, each pair once
+        # in a compact list, and partial sums that earlier rows scattered into particle j.
+        NH = N if self.half else 1
+        self.row_particle = ti.field(ti.i32, NH)  # row k = e * P + r holds this particle
+        self.num_rows = ti.field(ti.i32, E)
+        self.pair_start = ti.field(ti.i32, NH + 1)
+        self.pair_capacity = NH * self.max_nb
+        self.pair_j = ti.field(ti.i32, NH * self.max_nb)
+        self.pair_grad = ti.Vector.field(3, ti.f32, NH * self.max_nb)  # grad_i W_ij, this pass
+        self.pair_scorr = ti.field(ti.f32, NH * self.max_nb)
+        self.acc_rho = ti.field(ti.f32, NH)
+        self.acc_g2 = ti.field(ti.f32, NH)
+        self.acc_g = ti.Vector.field(3, ti.f32, NH)
+        self.acc_v = ti.Vector.field(3, ti.f32, NH)
         self.bd = ti.field(ti.f32, N)  # distance to the cavity wall (large if none)
         self.bn = ti.Vector.field(3, ti.f32, N)  # inward cavity normal (world)
         self.state = ti.field(ti.i32, N)
@@ -555,13 +587,30 @@ class PBFFluid:
             pn = self.project_outside(p, x_prev, e, s)
         return pn, d, nw
 
-    # ================================================================== substep kernel
+    # ================================================================== substep kernels
     @ti.kernel
     def _substep(self, s: ti.i32, dt: ti.f32):
+        """One substep ("full" pair loops: its parallel loops must be top level)."""
+        self.substep_body(s, dt)
+
+    @ti.kernel
+    def _advance(self, poses: ti.types.ndarray(dtype=ti.f32, ndim=4), n: ti.i32, dt: ti.f32,
+                 out: ti.types.ndarray(dtype=ti.f32, ndim=2)):
+        """A whole step in one launch ("half" pair loops, all serial): pose upload, n substeps
+        and the reduction.  A launch from Python costs ~0.1 ms here, as much as a pair pass."""
+        self.upload_poses_body(poses)
+        ti.loop_config(serialize=True)
+        for k in range(n):
+            self.substep_body(k, dt)
+        self.reduce_body(out)
+
+    @ti.func
+    def substep_body(self, s: ti.i32, dt: ti.f32):
         P = ti.static(self.P)
         inv_c = ti.Vector([1.0 / self.cell_size, 1.0 / self.cell_yz, 1.0 / self.cell_yz])
         # ---- 1. predict + project + cell key; has anything moved far since the last rebuild?
         half_skin2 = ti.static((0.5 * self.skin) ** 2)
+        ti.loop_config(serialize=ti.static(self.half))
         for i in range(self.N):
             st = self.state[i]
             e = i // P
@@ -616,6 +665,11 @@ class PBFFluid:
                         acc += self.count[c]
                         self.count[c] = 0
                     self.start[self.table_size] = acc
+                    if ti.static(self.half):
+                        for e in range(self.num_envs):
+                            if self.rebuild[e]:
+                                kpe = self.keys_per_env
+                                self.num_rows[e] = self.start[(e + 1) * kpe] - self.start[e * kpe]
                     for i in range(self.N):
                         k = self.key[i]
                         if k >= 0:
@@ -654,6 +708,7 @@ class PBFFluid:
                     self.spos[idx] = self.pA[i]
         # ---- 3. candidate lists of the rebuilt envs.  Its own loop: fused with the next one,
         #         LLVM compiled both into code 2-3x slower than the two loops apart (measured).
+        ti.loop_config(serialize=ti.static(self.half))
         for c in range(self.N):
             # In cell order: consecutive particles scan overlapping rows (cache friendly).
             n_act = self.start[self.table_size]
@@ -663,89 +718,222 @@ class PBFFluid:
             if c < n_act and self.rebuild[e] and st != INACTIVE:
                 self.pbw[i] = self.pA[i]
                 self.pbl[i] = self.to_local(self.pA[i], e, s + 1)
-                if st != FROZEN:
-                    self.search(i, e, self.pA[i], inv_c)
-        # ---- 4. neighbour lists (candidates within h) + first lambda
-        for i in range(self.N):
-            st = self.state[i]
-            self.nbc[i] = 0
-            self.lam[i] = 0.0
-            if st == IN_CUP or st == SPILLED:
-                pi = self.pA[i]
-                cnt = 0
-                for n in range(self.vbc[i]):
-                    j = self.vb[i, n]
-                    dv = pi - self.pA[j]
-                    self.nb[i, cnt] = j  # branch-free append: slot cnt is rewritten
-                    cnt = ti.min(cnt + ti.cast(dv.dot(dv) < self.h * self.h, ti.i32),
-                                 self.max_nb - 1)
-                self.nbc[i] = cnt
-                # First lambda only needs i's own list: same loop (one launch less).
-                self.lam[i] = self.compute_lambda(i, self.pA)
-        # ---- 5. Jacobi iterations
-        for it in ti.static(range(self.iters)):
-            src = ti.static(self.bufs[it % 2])
-            dst = ti.static(self.bufs[(it + 1) % 2])
-            if ti.static(it > 0):
+                if ti.static(self.half):
+                    # Row k of the particle: its rank in cell order within its env.  Its
+                    # list holds only particles later in that order (each pair once).
+                    k = e * P + c - self.start[e * self.keys_per_env]
+                    self.row_particle[k] = i
+                    self.search(k, i, e, self.pA[i], inv_c, c + 1, st == FROZEN)
+                elif st != FROZEN:
+                    self.search(i, i, e, self.pA[i], inv_c, 0, False)
+        if ti.static(self.half):
+            self.half_pair_passes(s, dt)
+        else:
+            # ---- 4. neighbour lists (candidates within h) + first lambda
+            for i in range(self.N):
+                st = self.state[i]
+                self.nbc[i] = 0
+                self.lam[i] = 0.0
+                if st == IN_CUP or st == SPILLED:
+                    pi = self.pA[i]
+                    cnt = 0
+                    for n in range(self.vbc[i]):
+                        j = self.vb[i, n]
+                        dv = pi - self.pA[j]
+                        self.nb[i, cnt] = j  # branch-free append: slot cnt is rewritten
+                        cnt = ti.min(cnt + ti.cast(dv.dot(dv) < self.h * self.h, ti.i32),
+                                     self.max_nb - 1)
+                    self.nbc[i] = cnt
+                    # First lambda only needs i's own list: same loop (one launch less).
+                    self.lam[i] = self.compute_lambda(i, self.pA)
+            # ---- 5. Jacobi iterations
+            for it in ti.static(range(self.iters)):
+                src = ti.static(self.bufs[it % 2])
+                dst = ti.static(self.bufs[(it + 1) % 2])
+                if ti.static(it > 0):
+                    for i in range(self.N):
+                        st = self.state[i]
+                        if st == IN_CUP or st == SPILLED:
+                            self.lam[i] = self.compute_lambda(i, src)
                 for i in range(self.N):
                     st = self.state[i]
                     if st == IN_CUP or st == SPILLED:
-                        self.lam[i] = self.compute_lambda(i, src)
+                        e = i // P
+                        pi = src[i]
+                        li = self.lam[i]
+                        dp = ti.Vector([0.0, 0.0, 0.0])
+                        for n in range(self.nbc[i]):
+                            j = self.nb[i, n]
+                            dv = pi - src[j]
+                            r2 = dv.dot(dv)
+                            if r2 < self.h * self.h and r2 > 1e-14:
+                                r = ti.sqrt(r2)
+                                sc = self.w_poly(r2) / self.w_dq
+                                sc2 = sc * sc
+                                scorr = self.scorr_coef * sc2 * sc2
+                                dp += (li + self.lam[j] + scorr) * self.grad_spiky(dv, r)
+                        if st == IN_CUP and self.bd[i] < self.h:
+                            dp += li * self.table(self.psiG, self.bd[i]) * self.bn[i]
+                        dl = dp.norm()
+                        if dl > self.max_dp:
+                            dp *= self.max_dp / dl
+                        pn, d, nw = self.project(pi + dp, self.pos[i], st, e, s + 1)
+                        dst[i] = pn
+                        self.bd[i] = d
+                        self.bn[i] = nw
+                        if ti.static(it == self.iters - 1):
+                            self.finish(i, st, e, pn, s, dt)
+                    elif st == FROZEN:
+                        dst[i] = src[i]
+                        if ti.static(it == self.iters - 1):
+                            self.vtmp[i] = ti.Vector([0.0, 0.0, 0.0])
+            pf = ti.static(self.bufs[self.iters % 2])
+            # ---- 6. velocity, impulses on the cup, spill + freeze bookkeeping: fused into the
+            #         last iteration above (it only touches particle i), see finish()
+            # ---- 7. XSPH viscosity and commit
             for i in range(self.N):
                 st = self.state[i]
-                if st == IN_CUP or st == SPILLED:
-                    e = i // P
-                    pi = src[i]
+                if st != INACTIVE:
+                    vi = self.vtmp[i]
+                    if st == IN_CUP or st == SPILLED:
+                        pi = pf[i]
+                        acc = ti.Vector([0.0, 0.0, 0.0])
+                        curl = ti.Vector([0.0, 0.0, 0.0])
+                        for n in range(self.nbc[i]):
+                            j = self.nb[i, n]
+                            dv = pi - pf[j]
+                            r2 = dv.dot(dv)
+                            if r2 < self.h * self.h:
+                                acc += (self.vtmp[j] - vi) * self.w_poly(r2)
+                                if ti.static(self.vorticity > 0):
+                                    if r2 > 1e-14:
+                                        g = self.grad_spiky(dv, ti.sqrt(r2))
+                                        # sum (v_i - v_j) x grad_i W_ij estimates +curl v
+                                        curl += (vi - self.vtmp[j]).cross(g)
+                        if ti.static(self.vorticity > 0):
+                            self.omega[i] = curl
+                        vi += self.xsph * acc
+                    elif ti.static(self.vorticity > 0):
+                        self.omega[i] = ti.Vector([0.0, 0.0, 0.0])
+                    self.vel[i] = vi
+                    self.pos[i] = pf[i]
+            # ---- 8. vorticity confinement (compiled only when enabled)
+            if ti.static(self.vorticity > 0):
+                for i in range(self.N):
+                    st = self.state[i]
+                    if st == IN_CUP or st == SPILLED:
+                        pi = pf[i]
+                        wi = self.omega[i].norm()
+                        eta = ti.Vector([0.0, 0.0, 0.0])
+                        for n in range(self.nbc[i]):
+                            j = self.nb[i, n]
+                            dv = pi - pf[j]
+                            r2 = dv.dot(dv)
+                            if r2 < self.h * self.h and r2 > 1e-14:
+                                eta += (self.omega[j].norm() - wi) * self.grad_spiky(
+                                    dv, ti.sqrt(r2))
+                        en = eta.norm()
+                        if en > 1e-9:
+                            self.vel[i] += dt * self.vorticity * (eta / en).cross(self.omega[i])
+
+    @ti.func
+    def half_pair_passes(self, s: ti.i32, dt: ti.f32):
+        """Steps 4-8 of a substep with "half" pair loops (CPU, one thread, no pool dispatch).
+
+        Every particle with a list is a row; an env's rows are its particles in cell order at
+        the last list rebuild, and a row lists only the particles after it in that order, so
+        each pair sits in one row.  Rows run in order: a row adds each pair's term to its own
+        sum and the mirrored term (the sums are symmetric or antisymmetric in i, j) to the
+        later particle's partial sum acc_*[j].  When row i starts, every pair it does not list
+        has been added already, so its sum is complete at the end of its row, which consumes
+        and zeroes acc_*[i] (a pass leaves every acc_* zero).  Frozen particles are rows that
+        only scatter (their own sums are dropped) and list no other frozen particle."""
+        # ---- 4. compact pair lists (candidates within h), then the first lambda
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            cursor = 0
+            for k in range(self.N):
+                self.pair_start[k] = cursor
+                if self.is_row(k):
+                    pi = self.pA[self.row_particle[k]]
+                    for n in range(self.vbc[k]):
+                        j = self.vb[k, n]
+                        dv = pi - self.pA[j]
+                        self.pair_j[cursor] = j  # branch-free append; last slot is scratch
+                        cursor = ti.min(cursor + ti.cast(dv.dot(dv) < self.h * self.h, ti.i32),
+                                        self.pair_capacity - 1)
+            self.pair_start[self.N] = cursor
+        # ---- 5. Jacobi iterations: the lambda pass caches each pair's gradient and s_corr
+        #         for the position pass, which sees the same positions.
+        for it in ti.static(range(self.iters)):
+            src = ti.static(self.bufs[it % 2])
+            dst = ti.static(self.bufs[(it + 1) % 2])
+            ti.loop_config(serialize=True)
+            for k in range(self.N):
+                if self.is_row(k):
+                    i = self.row_particle[k]
+                    lam = self.lambda_row(i, k, src)
+                    st = self.state[i]
+                    self.lam[i] = lam if st == IN_CUP or st == SPILLED else 0.0
+            ti.loop_config(serialize=True)
+            for k in range(self.N):
+                if self.is_row(k):
+                    i = self.row_particle[k]
+                    st = self.state[i]
                     li = self.lam[i]
-                    dp = ti.Vector([0.0, 0.0, 0.0])
-                    for n in range(self.nbc[i]):
-                        j = self.nb[i, n]
-                        dv = pi - src[j]
-                        r2 = dv.dot(dv)
-                        if r2 < self.h * self.h and r2 > 1e-14:
-                            r = ti.sqrt(r2)
-                            sc = self.w_poly(r2) / self.w_dq
-                            sc2 = sc * sc
-                            scorr = self.scorr_coef * sc2 * sc2
-                            dp += (li + self.lam[j] + scorr) * self.grad_spiky(dv, r)
-                    if st == IN_CUP and self.bd[i] < self.h:
-                        dp += li * self.table(self.psiG, self.bd[i]) * self.bn[i]
-                    dl = dp.norm()
-                    if dl > self.max_dp:
-                        dp *= self.max_dp / dl
-                    pn, d, nw = self.project(pi + dp, self.pos[i], st, e, s + 1)
-                    dst[i] = pn
-                    self.bd[i] = d
-                    self.bn[i] = nw
-                    if ti.static(it == self.iters - 1):
-                        self.finish(i, st, e, pn, s, dt)
-                elif st == FROZEN:
-                    dst[i] = src[i]
-                    if ti.static(it == self.iters - 1):
-                        self.vtmp[i] = ti.Vector([0.0, 0.0, 0.0])
+                    dp = self.acc_v[i]
+                    for p in range(self.pair_start[k], self.pair_start[k + 1]):
+                        j = self.pair_j[p]
+                        term = (li + self.lam[j] + self.pair_scorr[p]) * self.pair_grad[p]
+                        dp += term
+                        self.acc_v[j] -= term  # grad_j W_ji = -grad_i W_ij
+                    self.acc_v[i] = ti.Vector([0.0, 0.0, 0.0])
+                    if st == IN_CUP or st == SPILLED:
+                        e = i // self.P
+                        pi = src[i]
+                        if st == IN_CUP and self.bd[i] < self.h:
+                            dp += li * self.table(self.psiG, self.bd[i]) * self.bn[i]
+                        dl = dp.norm()
+                        if dl > self.max_dp:
+                            dp *= self.max_dp / dl
+                        pn, d, nw = self.project(pi + dp, self.pos[i], st, e, s + 1)
+                        dst[i] = pn
+                        self.bd[i] = d
+                        self.bn[i] = nw
+                        if ti.static(it == self.iters - 1):
+                            self.finish(i, st, e, pn, s, dt)
+                    else:
+                        dst[i] = src[i]
+                        if ti.static(it == self.iters - 1):
+                            self.vtmp[i] = ti.Vector([0.0, 0.0, 0.0])
         pf = ti.static(self.bufs[self.iters % 2])
-        # ---- 6. velocity, impulses on the cup, spill + freeze bookkeeping: fused into the
-        #         last iteration above (it only touches particle i), see finish()
-        # ---- 7. XSPH viscosity and commit
-        for i in range(self.N):
-            st = self.state[i]
-            if st != INACTIVE:
+        # ---- 7. XSPH viscosity (and the SPH curl) and commit
+        ti.loop_config(serialize=True)
+        for k in range(self.N):
+            if self.is_row(k):
+                i = self.row_particle[k]
+                st = self.state[i]
                 vi = self.vtmp[i]
+                pi = pf[i]
+                acc = self.acc_v[i]
+                curl = self.acc_g[i]
+                for p in range(self.pair_start[k], self.pair_start[k + 1]):
+                    j = self.pair_j[p]
+                    dv = pi - pf[j]
+                    r2 = dv.dot(dv)
+                    if r2 < self.h * self.h:
+                        dvel = (self.vtmp[j] - vi) * self.w_poly(r2)
+                        acc += dvel
+                        self.acc_v[j] -= dvel
+                        if ti.static(self.vorticity > 0):
+                            if r2 > 1e-14:
+                                # (v_i - v_j) x grad_i W_ij is symmetric in i, j
+                                c = (vi - self.vtmp[j]).cross(self.grad_spiky(dv, ti.sqrt(r2)))
+                                curl += c
+                                self.acc_g[j] += c
+                self.acc_v[i] = ti.Vector([0.0, 0.0, 0.0])
+                self.acc_g[i] = ti.Vector([0.0, 0.0, 0.0])
                 if st == IN_CUP or st == SPILLED:
-                    pi = pf[i]
-                    acc = ti.Vector([0.0, 0.0, 0.0])
-                    curl = ti.Vector([0.0, 0.0, 0.0])
-                    for n in range(self.nbc[i]):
-                        j = self.nb[i, n]
-                        dv = pi - pf[j]
-                        r2 = dv.dot(dv)
-                        if r2 < self.h * self.h:
-                            acc += (self.vtmp[j] - vi) * self.w_poly(r2)
-                            if ti.static(self.vorticity > 0):
-                                if r2 > 1e-14:
-                                    g = self.grad_spiky(dv, ti.sqrt(r2))
-                                    # sum (v_i - v_j) x grad_i W_ij estimates +curl v
-                                    curl += (vi - self.vtmp[j]).cross(g)
                     if ti.static(self.vorticity > 0):
                         self.omega[i] = curl
                     vi += self.xsph * acc
@@ -755,21 +943,72 @@ class PBFFluid:
                 self.pos[i] = pf[i]
         # ---- 8. vorticity confinement (compiled only when enabled)
         if ti.static(self.vorticity > 0):
-            for i in range(self.N):
-                st = self.state[i]
-                if st == IN_CUP or st == SPILLED:
+            ti.loop_config(serialize=True)
+            for k in range(self.N):
+                if self.is_row(k):
+                    i = self.row_particle[k]
+                    st = self.state[i]
                     pi = pf[i]
                     wi = self.omega[i].norm()
-                    eta = ti.Vector([0.0, 0.0, 0.0])
-                    for n in range(self.nbc[i]):
-                        j = self.nb[i, n]
+                    eta = self.acc_v[i]
+                    for p in range(self.pair_start[k], self.pair_start[k + 1]):
+                        j = self.pair_j[p]
                         dv = pi - pf[j]
                         r2 = dv.dot(dv)
                         if r2 < self.h * self.h and r2 > 1e-14:
-                            eta += (self.omega[j].norm() - wi) * self.grad_spiky(dv, ti.sqrt(r2))
+                            c = (self.omega[j].norm() - wi) * self.grad_spiky(dv, ti.sqrt(r2))
+                            eta += c
+                            self.acc_v[j] += c  # both factors flip sign for j
+                    self.acc_v[i] = ti.Vector([0.0, 0.0, 0.0])
                     en = eta.norm()
-                    if en > 1e-9:
+                    if (st == IN_CUP or st == SPILLED) and en > 1e-9:
                         self.vel[i] += dt * self.vorticity * (eta / en).cross(self.omega[i])
+
+    @ti.func
+    def is_row(self, k: ti.i32) -> ti.i32:
+        e = k // self.P
+        return k - e * self.P < self.num_rows[e]
+
+    @ti.func
+    def lambda_row(self, i: ti.i32, k: ti.i32, buf: ti.template()) -> ti.f32:
+        """Lambda of particle i (row k) from its partial sums and its pairs, which it scatters
+        and whose gradient and s_corr it caches; see half_pair_passes.  Same constraint as
+        compute_lambda."""
+        pi = buf[i]
+        rho = self.w_poly(0.0) + self.acc_rho[i]
+        gsum = self.acc_g[i]
+        g2 = self.acc_g2[i]
+        for p in range(self.pair_start[k], self.pair_start[k + 1]):
+            j = self.pair_j[p]
+            dv = pi - buf[j]
+            r2 = dv.dot(dv)
+            w = 0.0
+            g = ti.Vector([0.0, 0.0, 0.0])
+            scorr = 0.0
+            if r2 < self.h * self.h:
+                w = self.w_poly(r2)
+                if r2 > 1e-14:
+                    g = self.grad_spiky(dv, ti.sqrt(r2))
+                    sc = w / self.w_dq
+                    sc2 = sc * sc
+                    scorr = self.scorr_coef * sc2 * sc2
+            self.pair_grad[p] = g
+            self.pair_scorr[p] = scorr
+            gg = g.dot(g)
+            rho += w
+            gsum += g
+            g2 += gg
+            self.acc_rho[j] += w
+            self.acc_g[j] -= g
+            self.acc_g2[j] += gg
+        self.acc_rho[i] = 0.0
+        self.acc_g2[i] = 0.0
+        self.acc_g[i] = ti.Vector([0.0, 0.0, 0.0])
+        if self.state[i] == IN_CUP and self.bd[i] < self.h:
+            rho += self.table(self.psiW, self.bd[i])
+            gsum += self.table(self.psiG, self.bd[i]) * self.bn[i]
+        c = ti.max(rho - 1.0, 0.0)
+        return -c / (gsum.dot(gsum) + g2 + self.eps)
 
     @ti.func
     def finish(self, i: ti.i32, st: ti.i32, e: ti.i32, p, s: ti.i32, dt: ti.f32):
@@ -803,8 +1042,10 @@ class PBFFluid:
         self.vtmp[i] = v
 
     @ti.func
-    def search(self, i: ti.i32, e: ti.i32, pi, inv_c):
-        """Grid search: candidate list of i (same-env particles within h + skin)."""
+    def search(self, row: ti.i32, i: ti.i32, e: ti.i32, pi, inv_c, first_slot: ti.i32,
+               skip_frozen: ti.i32):
+        """Grid search: candidate list ``row`` of i (same-env particles within h + skin in
+        sorted slots >= first_slot; not frozen ones if skip_frozen)."""
         R = ti.static(self.reach)
         cv = 0
         # Cells are R/2 wide in x and R in y, z; keys are row-contiguous in x (see hash_key),
@@ -832,12 +1073,15 @@ class PBFFluid:
                         b0 = base + k1 + 1
                     else:
                         b1 = base + k1 + 1
-                    cv = self.scan_range(i, pi, self.start[base + k0], self.start[b0], cv)
-                    cv = self.scan_range(i, pi, self.start[base], self.start[b1], cv)
-        self.vbc[i] = cv
+                    cv = self.scan_range(row, i, pi, ti.max(self.start[base + k0], first_slot),
+                                         self.start[b0], cv, skip_frozen)
+                    cv = self.scan_range(row, i, pi, ti.max(self.start[base], first_slot),
+                                         self.start[b1], cv, skip_frozen)
+        self.vbc[row] = cv
 
     @ti.func
-    def scan_range(self, i: ti.i32, pi, a: ti.i32, b: ti.i32, cv0: ti.i32) -> ti.i32:
+    def scan_range(self, row: ti.i32, i: ti.i32, pi, a: ti.i32, b: ti.i32, cv0: ti.i32,
+                   skip_frozen: ti.i32) -> ti.i32:
         """Append the particles in sorted slots [a, b) within h + skin of i to its list.
 
         Branch-free append (the slot at the count is rewritten until a candidate is kept; the
@@ -848,8 +1092,11 @@ class PBFFluid:
         for idx in range(a, b):
             dv = pi - self.spos[idx]
             j = self.sorted[idx]
-            self.vb[i, cv] = j
-            cv = ti.min(cv + ti.cast((dv.dot(dv) < self.reach * self.reach) & (j != i), ti.i32),
+            self.vb[row, cv] = j
+            keep = j != i
+            if ti.static(self.half):
+                keep = (skip_frozen == 0) | (self.state[j] != FROZEN)
+            cv = ti.min(cv + ti.cast((dv.dot(dv) < self.reach * self.reach) & keep, ti.i32),
                         self.max_vb - 1)
         return cv
 
@@ -895,6 +1142,10 @@ class PBFFluid:
     # more than these loops' work for a few envs: they run serially on the calling thread then.
     @ti.kernel
     def _upload_poses(self, poses: ti.types.ndarray(dtype=ti.f32, ndim=4)):
+        self.upload_poses_body(poses)
+
+    @ti.func
+    def upload_poses_body(self, poses: ti.template()):
         ti.loop_config(serialize=ti.static(self.serial_small_loops))
         for s, e in ti.ndrange(poses.shape[0], poses.shape[1]):
             m = ti.Matrix.zero(ti.f32, 3, 4)
@@ -904,6 +1155,10 @@ class PBFFluid:
 
     @ti.kernel
     def _reduce(self, out: ti.types.ndarray(dtype=ti.f32, ndim=2)):
+        self.reduce_body(out)
+
+    @ti.func
+    def reduce_body(self, out: ti.template()):
         ti.loop_config(serialize=ti.static(self.serial_small_loops))
         for e in range(self.num_envs):
             f = ti.Vector([0.0, 0.0, 0.0])
@@ -1096,11 +1351,15 @@ class PBFFluid:
             orig[k] = (1.0 - a) * prev[:, :3] + a * poses[:, :3]
         rots[n + 1:] = rots[n]
         orig[n + 1:] = orig[n]
-        self._upload_poses(np.ascontiguousarray(np.concatenate([rots, orig[..., None]], axis=-1)))
+        pose_mats = np.ascontiguousarray(np.concatenate([rots, orig[..., None]], axis=-1))
         h = dt / n
-        for k in range(n):
-            self._substep(k, h)
-        self._reduce(self._out)
+        if self.half:
+            self._advance(pose_mats, n, h, self._out)
+        else:
+            self._upload_poses(pose_mats)
+            for k in range(n):
+                self._substep(k, h)
+            self._reduce(self._out)
         self._collect(dt)
         self._prev_pose = poses.astype(np.float32)
 

@@ -53,6 +53,9 @@ Solver (``PBFFluid``)
     * Taichi is initialised once per process (``device`` "cpu" -> ti.cpu, "cuda" -> ti.cuda);
       a runtime already initialised on another arch raises ValueError.  CPU runs are
       deterministic (serial counting sort); CUDA uses atomics and is not bit-reproducible.
+    * ``pair_loops``: "half" (CPU default) evaluates each neighbour pair once on one thread, a
+      whole ``step`` in one launch; "full" (CUDA default, also allowed on CPU) sums every
+      particle's neighbours in parallel loops.  Same physics up to float rounding (test).
 """
 
 from .cavity import CupCavity

@@ -8,13 +8,15 @@ Design (why it looks like this):
 * Neighbours come from Verlet candidate lists (all same-env particles within h + skin), rebuilt
   for an env only when one of its particles moved more than skin/2 since the last build (world
   frame, or cup frame while all its liquid is in the cup); other substeps just filter them.
-* One substep is one Taichi kernel with 10 internal loops (predict, serial rebuild decision +
-  grid counting sort, candidate-list rebuild, neighbour lists + first lambda, then
-  lambda/delta iterations with the velocity update fused into the last delta pass, XSPH).
-  Each parallel loop costs ~10-80 us of thread-pool dispatch on a loaded 2-core CPU (a launch
-  from Python 20-50 us); fusing heavy loops is not always a win (the grid search fused with
-  the lambda loop compiled 2-3x slower).  Per step, the pose upload and the reduction are one
-  launch each.
+* Two ways to run the neighbour sums (``pair_loops``).  On CPU ("half", the default there) a
+  whole step is one serial Taichi launch and each pair is evaluated once: rows run in cell order
+  and scatter the mirrored term of every pair into the later particle's partial sum (see
+  ``half_pair_passes``).  On this 2-core VM a parallel loop costs 40-50 us to hand to Taichi's
+  thread pool and a launch from Python ~0.1 ms, as much as a whole pair pass over 2k particles,
+  so one thread without them beats two with them (1.6x at 2k particles, measured side by side).
+  On CUDA ("full") one substep is one kernel of parallel loops (predict, grid counting sort,
+  candidate lists, neighbour lists + first lambda, lambda/delta iterations with the velocity
+  update fused into the last delta pass, XSPH) and every particle sums all its neighbours.
 * Simulation happens in the world frame.  The cup boundary is evaluated by transforming a particle
   into the cup frame with the cup pose interpolated at the end of the substep, so no fictitious
   forces are needed and a moving wall simply pushes particles (PBD style).

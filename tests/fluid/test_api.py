@@ -178,3 +178,40 @@ def test_seeding_fills_each_layer_up_to_the_wall() -> None:
             count = np.sum(np.abs(z - zk) < 0.25 * s)
             assert abs(count * s * s - area) < 0.04 * area, (k, count * s * s, area)
         assert z.max() < fill + s  # at most a partial layer above
+
+
+def test_half_pair_loops_match_full_pair_loops(cup_sim: fluid.PBFFluid, settled_state) -> None:
+    """The CPU default ("half": each pair once, partial sums scattered forward) and the GPU
+    way ("full": every particle sums all its neighbours) are the same solver; only the float
+    summation order differs.  Some particles are frozen in the middle of the liquid, so rows
+    that only scatter and lists that hold frozen particles before and after a row are both
+    exercised."""
+    assert cup_sim.pair_loops == "half"  # the CPU default
+    with pytest.raises(ValueError, match="pair_loops"):
+        fluid.PBFFluid(cup_sim.cavities[0], particle_spacing=SPACING, pair_loops="quarter")
+    full = fluid.PBFFluid(cup_sim.cavities[0], fill_height=float(cup_sim.fill_height[0]),
+                          particle_spacing=SPACING, cavity_offset=cup_sim.cavity_offset,
+                          pair_loops="full")
+    state = {k: v.copy() for k, v in settled_state.items()}
+    z = state["positions"][0, :, 2]
+    band = state["active"][0] & (np.abs(z - np.nanmedian(z[state["active"][0]])) < 0.004)
+    band &= np.arange(len(z)) % 3 == 0
+    assert band.sum() > 20
+    state["spilled"][0, band] = True
+    state["frozen"][0, band] = True
+    for sim in (cup_sim, full):
+        sim.load_state_dict(state)
+    for k in range(3):  # a shake: every particle moves, lists are rebuilt
+        for sim in (cup_sim, full):
+            sim.step(pose(0.004 * (k + 1)), DT)
+        half_pos, full_pos = cup_sim.positions(), full.positions()
+        frozen = cup_sim.particle_states()[0] == 3
+        np.testing.assert_array_equal(frozen, full.particle_states()[0] == 3)
+        np.testing.assert_array_equal(half_pos[0, frozen], state["positions"][0, frozen])
+        # Float rounding grows ~10x per step in a sloshing liquid (chaotic); a missed or
+        # doubled pair moves particles by > 1e-4 m in one substep.
+        np.testing.assert_allclose(half_pos, full_pos, rtol=0, atol=2e-6 * 10**k)
+        np.testing.assert_allclose(cup_sim.cup_wrench(), full.cup_wrench(), rtol=1e-3,
+                                   atol=1e-4)
+    moved = np.linalg.norm(half_pos[0] - settled_state["positions"][0], axis=1)
+    assert np.nanmedian(moved[~frozen]) > 0.004  # the test really moved the liquid

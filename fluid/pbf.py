@@ -865,16 +865,18 @@ class PBFFluid:
                         cursor = ti.min(cursor + ti.cast(dv.dot(dv) < self.h * self.h, ti.i32),
                                         self.pair_capacity - 1)
             self.pair_start[self.N] = cursor
-        # ---- 5. Jacobi iterations: the lambda pass caches each pair's gradient and s_corr
-        #         for the position pass, which sees the same positions.
-        for it in ti.static(range(self.iters)):
-            src = ti.static(self.bufs[it % 2])
-            dst = ti.static(self.bufs[(it + 1) % 2])
+        # ---- 5. Jacobi iterations.  The lambda pass caches each pair's gradient and s_corr
+        #         for the position pass, which therefore reads no other particle's position
+        #         and can update them in place (same result as two buffers); so every
+        #         iteration is the same code, a runtime loop compiled once (unrolled, the
+        #         kernel took 2.4x longer to compile).
+        pf = ti.static(self.pA)
+        for _it in range(self.iters):
             ti.loop_config(serialize=True)
             for k in range(self.N):
                 if self.is_row(k):
                     i = self.row_particle[k]
-                    lam = self.lambda_row(i, k, src)
+                    lam = self.lambda_row(i, k, pf)
                     st = self.state[i]
                     self.lam[i] = lam if st == IN_CUP or st == SPILLED else 0.0
             ti.loop_config(serialize=True)
@@ -891,24 +893,25 @@ class PBFFluid:
                         self.acc_v[j] -= term  # grad_j W_ji = -grad_i W_ij
                     self.acc_v[i] = ti.Vector([0.0, 0.0, 0.0])
                     if st == IN_CUP or st == SPILLED:
-                        e = i // self.P
-                        pi = src[i]
                         if st == IN_CUP and self.bd[i] < self.h:
                             dp += li * self.table(self.psiG, self.bd[i]) * self.bn[i]
                         dl = dp.norm()
                         if dl > self.max_dp:
                             dp *= self.max_dp / dl
-                        pn, d, nw = self.project(pi + dp, self.pos[i], st, e, s + 1)
-                        dst[i] = pn
+                        pn, d, nw = self.project(pf[i] + dp, self.pos[i], st, i // self.P, s + 1)
+                        pf[i] = pn
                         self.bd[i] = d
                         self.bn[i] = nw
-                        if ti.static(it == self.iters - 1):
-                            self.finish(i, st, e, pn, s, dt)
-                    else:
-                        dst[i] = src[i]
-                        if ti.static(it == self.iters - 1):
-                            self.vtmp[i] = ti.Vector([0.0, 0.0, 0.0])
-        pf = ti.static(self.bufs[self.iters % 2])
+        # ---- 6. velocity, impulses on the cup, spill + freeze bookkeeping
+        ti.loop_config(serialize=True)
+        for k in range(self.N):
+            if self.is_row(k):
+                i = self.row_particle[k]
+                st = self.state[i]
+                if st == IN_CUP or st == SPILLED:
+                    self.finish(i, st, i // self.P, pf[i], s, dt)
+                else:
+                    self.vtmp[i] = ti.Vector([0.0, 0.0, 0.0])
         # ---- 7. XSPH viscosity (and the SPH curl) and commit
         ti.loop_config(serialize=True)
         for k in range(self.N):

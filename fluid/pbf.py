@@ -13,7 +13,7 @@ Design (why it looks like this):
   and scatter the mirrored term of every pair into the later particle's partial sum (see
   ``half_pair_passes``).  On this 2-core VM a parallel loop costs 40-50 us to hand to Taichi's
   thread pool and a launch from Python ~0.1 ms, as much as a whole pair pass over 2k particles,
-  so one thread without them beats two with them (1.6x at 2k particles, measured side by side).
+  so one thread without them beats two with them (1.5-1.6x at 2k particles, side by side).
   On CUDA ("full") one substep is one kernel of parallel loops (predict, grid counting sort,
   candidate lists, neighbour lists + first lambda, lambda/delta iterations with the velocity
   update fused into the last delta pass, XSPH) and every particle sums all its neighbours.

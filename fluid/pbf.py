@@ -774,15 +774,8 @@ class PBFFluid:
                                 sc2 = sc * sc
                                 scorr = self.scorr_coef * sc2 * sc2
                                 dp += (li + self.lam[j] + scorr) * self.grad_spiky(dv, r)
-                        if st == IN_CUP and self.bd[i] < self.h:
-                            dp += li * self.table(self.psiG, self.bd[i]) * self.bn[i]
-                        dl = dp.norm()
-                        if dl > self.max_dp:
-                            dp *= self.max_dp / dl
-                        pn, d, nw = self.project(pi + dp, self.pos[i], st, e, s + 1)
+                        pn = self.apply_correction(i, st, pi, dp, li, s)
                         dst[i] = pn
-                        self.bd[i] = d
-                        self.bn[i] = nw
                         if ti.static(it == self.iters - 1):
                             self.finish(i, st, e, pn, s, dt)
                     elif st == FROZEN:
@@ -797,10 +790,10 @@ class PBFFluid:
                 st = self.state[i]
                 if st != INACTIVE:
                     vi = self.vtmp[i]
+                    acc = ti.Vector([0.0, 0.0, 0.0])
+                    curl = ti.Vector([0.0, 0.0, 0.0])
                     if st == IN_CUP or st == SPILLED:
                         pi = pf[i]
-                        acc = ti.Vector([0.0, 0.0, 0.0])
-                        curl = ti.Vector([0.0, 0.0, 0.0])
                         for n in range(self.nbc[i]):
                             j = self.nb[i, n]
                             dv = pi - pf[j]
@@ -812,13 +805,7 @@ class PBFFluid:
                                         g = self.grad_spiky(dv, ti.sqrt(r2))
                                         # sum (v_i - v_j) x grad_i W_ij estimates +curl v
                                         curl += (vi - self.vtmp[j]).cross(g)
-                        if ti.static(self.vorticity > 0):
-                            self.omega[i] = curl
-                        vi += self.xsph * acc
-                    elif ti.static(self.vorticity > 0):
-                        self.omega[i] = ti.Vector([0.0, 0.0, 0.0])
-                    self.vel[i] = vi
-                    self.pos[i] = pf[i]
+                    self.commit_velocity(i, st, vi, acc, curl, pf[i])
             # ---- 8. vorticity confinement (compiled only when enabled)
             if ti.static(self.vorticity > 0):
                 for i in range(self.N):
@@ -834,9 +821,7 @@ class PBFFluid:
                             if r2 < self.h * self.h and r2 > 1e-14:
                                 eta += (self.omega[j].norm() - wi) * self.grad_spiky(
                                     dv, ti.sqrt(r2))
-                        en = eta.norm()
-                        if en > 1e-9:
-                            self.vel[i] += dt * self.vorticity * (eta / en).cross(self.omega[i])
+                        self.confine_vorticity(i, eta, dt)
 
     @ti.func
     def half_pair_passes(self, s: ti.i32, dt: ti.f32):
@@ -893,15 +878,7 @@ class PBFFluid:
                         self.acc_v[j] -= term  # grad_j W_ji = -grad_i W_ij
                     self.acc_v[i] = ti.Vector([0.0, 0.0, 0.0])
                     if st == IN_CUP or st == SPILLED:
-                        if st == IN_CUP and self.bd[i] < self.h:
-                            dp += li * self.table(self.psiG, self.bd[i]) * self.bn[i]
-                        dl = dp.norm()
-                        if dl > self.max_dp:
-                            dp *= self.max_dp / dl
-                        pn, d, nw = self.project(pf[i] + dp, self.pos[i], st, i // self.P, s + 1)
-                        pf[i] = pn
-                        self.bd[i] = d
-                        self.bn[i] = nw
+                        pf[i] = self.apply_correction(i, st, pf[i], dp, li, s)
         # ---- 6. velocity, impulses on the cup, spill + freeze bookkeeping
         ti.loop_config(serialize=True)
         for k in range(self.N):
@@ -938,14 +915,7 @@ class PBFFluid:
                                 self.acc_g[j] += c
                 self.acc_v[i] = ti.Vector([0.0, 0.0, 0.0])
                 self.acc_g[i] = ti.Vector([0.0, 0.0, 0.0])
-                if st == IN_CUP or st == SPILLED:
-                    if ti.static(self.vorticity > 0):
-                        self.omega[i] = curl
-                    vi += self.xsph * acc
-                elif ti.static(self.vorticity > 0):
-                    self.omega[i] = ti.Vector([0.0, 0.0, 0.0])
-                self.vel[i] = vi
-                self.pos[i] = pf[i]
+                self.commit_velocity(i, st, vi, acc, curl, pf[i])
         # ---- 8. vorticity confinement (compiled only when enabled)
         if ti.static(self.vorticity > 0):
             ti.loop_config(serialize=True)
@@ -965,9 +935,8 @@ class PBFFluid:
                             eta += c
                             self.acc_v[j] += c  # both factors flip sign for j
                     self.acc_v[i] = ti.Vector([0.0, 0.0, 0.0])
-                    en = eta.norm()
-                    if (st == IN_CUP or st == SPILLED) and en > 1e-9:
-                        self.vel[i] += dt * self.vorticity * (eta / en).cross(self.omega[i])
+                    if st == IN_CUP or st == SPILLED:
+                        self.confine_vorticity(i, eta, dt)
 
     @ti.func
     def is_row(self, k: ti.i32) -> ti.i32:
@@ -1009,11 +978,7 @@ class PBFFluid:
         self.acc_rho[i] = 0.0
         self.acc_g2[i] = 0.0
         self.acc_g[i] = ti.Vector([0.0, 0.0, 0.0])
-        if self.state[i] == IN_CUP and self.bd[i] < self.h:
-            rho += self.table(self.psiW, self.bd[i])
-            gsum += self.table(self.psiG, self.bd[i]) * self.bn[i]
-        c = ti.max(rho - 1.0, 0.0)
-        return -c / (gsum.dot(gsum) + g2 + self.eps)
+        return self.lambda_from_sums(i, rho, gsum, g2)
 
     @ti.func
     def finish(self, i: ti.i32, st: ti.i32, e: ti.i32, p, s: ti.i32, dt: ti.f32):
@@ -1121,12 +1086,53 @@ class PBFFluid:
                     g = self.grad_spiky(dv, ti.sqrt(r2))
                     gsum += g
                     g2 += g.dot(g)
+        return self.lambda_from_sums(i, rho, gsum, g2)
+
+    @ti.func
+    def lambda_from_sums(self, i: ti.i32, rho: ti.f32, gsum, g2: ti.f32) -> ti.f32:
+        """Lambda from i's neighbour sums: adds the wall's density and gradient terms."""
+        rho_w = rho
+        gsum_w = gsum
         if self.state[i] == IN_CUP and self.bd[i] < self.h:
-            rho += self.table(self.psiW, self.bd[i])
-            gsum += self.table(self.psiG, self.bd[i]) * self.bn[i]
+            rho_w += self.table(self.psiW, self.bd[i])
+            gsum_w += self.table(self.psiG, self.bd[i]) * self.bn[i]
         # Unilateral (compression-only) constraint: a free surface must not pull particles in.
-        c = ti.max(rho - 1.0, 0.0)
-        return -c / (gsum.dot(gsum) + g2 + self.eps)
+        c = ti.max(rho_w - 1.0, 0.0)
+        return -c / (gsum_w.dot(gsum_w) + g2 + self.eps)
+
+    @ti.func
+    def apply_correction(self, i: ti.i32, st: ti.i32, p, dp_pairs, li: ti.f32, s: ti.i32):
+        """Position of liquid particle i after its correction: the pairs' part plus the wall's,
+        capped, then projected to the boundary (bd / bn updated)."""
+        dp = dp_pairs
+        if st == IN_CUP and self.bd[i] < self.h:
+            dp += li * self.table(self.psiG, self.bd[i]) * self.bn[i]
+        dl = dp.norm()
+        if dl > self.max_dp:
+            dp *= self.max_dp / dl
+        pn, d, nw = self.project(p + dp, self.pos[i], st, i // self.P, s + 1)
+        self.bd[i] = d
+        self.bn[i] = nw
+        return pn
+
+    @ti.func
+    def commit_velocity(self, i: ti.i32, st: ti.i32, v, xsph_sum, curl, p):
+        """End of a substep for particle i: XSPH-smoothed velocity, SPH curl, position."""
+        vi = v
+        if st == IN_CUP or st == SPILLED:
+            if ti.static(self.vorticity > 0):
+                self.omega[i] = curl
+            vi += self.xsph * xsph_sum
+        elif ti.static(self.vorticity > 0):
+            self.omega[i] = ti.Vector([0.0, 0.0, 0.0])
+        self.vel[i] = vi
+        self.pos[i] = p
+
+    @ti.func
+    def confine_vorticity(self, i: ti.i32, eta, dt: ti.f32):
+        en = eta.norm()
+        if en > 1e-9:
+            self.vel[i] += dt * self.vorticity * (eta / en).cross(self.omega[i])
 
     @ti.kernel
     def _mark_rebuild(self, envs: ti.types.ndarray(dtype=ti.i32, ndim=1)):

@@ -210,14 +210,17 @@ def test_vorticity_confinement_is_off_by_default_and_feeds_rotation(cup_sim, set
     start = _swirl(settled_state, omega)
     l0 = float(np.nanmean(start["positions"][0, :, 0] ** 2 + start["positions"][0, :, 1] ** 2)
                * omega)
-    confined = fluid.PBFFluid(fluid.CupCavity.cylinder(RADIUS, 0.10, wall_thickness=0.003),
-                              num_envs=1, fill_height=0.05, particle_spacing=SPACING,
-                              cavity_offset=OFFSET, vorticity_epsilon=0.05)
+    sims = {"off": cup_sim}
+    for loops in ("half", "full"):  # both loop layouts compute the curl and the confinement
+        sims[f"on, {loops}"] = fluid.PBFFluid(
+            fluid.CupCavity.cylinder(RADIUS, 0.10, wall_thickness=0.003), num_envs=1,
+            fill_height=0.05, particle_spacing=SPACING, cavity_offset=OFFSET,
+            vorticity_epsilon=0.05, pair_loops=loops)
     final = {}
-    for name, sim in (("off", cup_sim), ("on", confined)):
+    for name, sim in sims.items():
         sim.load_state_dict(start)
         sim.step(identity_pose(), DT)
-        if name == "on":
+        if name != "off":
             # The SPH curl of a rigid rotation is 2 omega along the axis (interior particles;
             # at walls and the free surface the neighbourhood is cut and the estimate drops).
             x = sim.positions()[0]
@@ -235,4 +238,5 @@ def test_vorticity_confinement_is_off_by_default_and_feeds_rotation(cup_sim, set
     # Without it, XSPH and the solver slowly damp the swirl; with it, rotation is fed back
     # (strongly at this epsilon: the reason it is off by default).
     assert final["off"] < l0
-    assert final["on"] > l0
+    assert final["on, half"] > l0
+    assert final["on, full"] == pytest.approx(final["on, half"], rel=0.05)

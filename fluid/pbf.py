@@ -264,7 +264,9 @@ class PBFFluid:
         self.omega = ti.Vector.field(3, ti.f32, N if vorticity_epsilon > 0 else 1)  # SPH curl
         self.pp0 = ti.Vector.field(3, ti.f32, N)  # predicted position before any projection
         self.pA = ti.Vector.field(3, ti.f32, N)
-        self.pB = ti.Vector.field(3, ti.f32, N)
+        # "full" loops only (the "half" layout has its own pair lists and updates in place).
+        NF = 1 if self.half else N
+        self.pB = ti.Vector.field(3, ti.f32, NF)
         self.bufs = [self.pA, self.pB]
         self.lam = ti.field(ti.f32, N)
         # "half" pair loops (see half_pair_passes): rows in cell order per env, each pair once
@@ -288,8 +290,8 @@ class PBFFluid:
         self.key = ti.field(ti.i32, N)
         self.sorted = ti.field(ti.i32, N)
         self.spos = ti.Vector.field(3, ti.f32, N)  # positions in sorted (cell) order
-        self.nbc = ti.field(ti.i32, N)
-        self.nb = ti.field(ti.i32, (N, self.max_nb))
+        self.nbc = ti.field(ti.i32, NF)
+        self.nb = ti.field(ti.i32, (NF, self.max_nb))
         self.vbc = ti.field(ti.i32, N)
         self.vb = ti.field(ti.i32, (N, self.max_vb))
         self.pbw = ti.Vector.field(3, ti.f32, N)  # world position at the last list rebuild
@@ -389,6 +391,13 @@ class PBFFluid:
     def w_poly(self, r2: ti.f32) -> ti.f32:
         x = self.h * self.h - r2
         return self.c_poly6 * x * x * x
+
+    @ti.func
+    def s_corr(self, w: ti.f32) -> ti.f32:
+        """Tensile-instability term of a pair whose (normalised) poly6 weight is w."""
+        sc = w / self.w_dq
+        sc2 = sc * sc
+        return self.scorr_coef * sc2 * sc2
 
     @ti.func
     def grad_spiky(self, d: ti.template(), r: ti.f32):
@@ -769,11 +778,8 @@ class PBFFluid:
                             dv = pi - src[j]
                             r2 = dv.dot(dv)
                             if r2 < self.h * self.h and r2 > 1e-14:
-                                r = ti.sqrt(r2)
-                                sc = self.w_poly(r2) / self.w_dq
-                                sc2 = sc * sc
-                                scorr = self.scorr_coef * sc2 * sc2
-                                dp += (li + self.lam[j] + scorr) * self.grad_spiky(dv, r)
+                                scorr = self.s_corr(self.w_poly(r2))
+                                dp += (li + self.lam[j] + scorr) * self.grad_spiky(dv, ti.sqrt(r2))
                         pn = self.apply_correction(i, st, pi, dp, li, s)
                         dst[i] = pn
                         if ti.static(it == self.iters - 1):
@@ -963,9 +969,7 @@ class PBFFluid:
                 w = self.w_poly(r2)
                 if r2 > 1e-14:
                     g = self.grad_spiky(dv, ti.sqrt(r2))
-                    sc = w / self.w_dq
-                    sc2 = sc * sc
-                    scorr = self.scorr_coef * sc2 * sc2
+                    scorr = self.s_corr(w)
             self.pair_grad[p] = g
             self.pair_scorr[p] = scorr
             gg = g.dot(g)

@@ -47,6 +47,9 @@ GRAVITY = 9.81  # m/s^2, along -z of the world frame
 
 # Particle states (i32 field).
 INACTIVE, IN_CUP, SPILLED, FROZEN = 0, 1, 2, 3
+# A cup counts as still (for ``sleep_after``) within these of the pose where it came to rest.
+SLEEP_DISTANCE = 1e-4  # m
+SLEEP_ANGLE = 2e-3  # rad; above float32 quaternion noise
 PAIR_LOOPS = ("auto", "half", "full")
 
 
@@ -90,6 +93,12 @@ class PBFFluid:
         rest_speed, rest_substeps: spilled particles slower than ``rest_speed`` (m/s) for
             ``rest_substeps`` consecutive substeps are frozen.
         max_boxes: capacity of obstacle boxes per env.
+        sleep_after: seconds (None: never). Once every cup has stood still (pose unchanged
+            within ``SLEEP_POSE_TOLERANCE``) for this long and no spilled particle is still
+            moving, :meth:`step` holds the liquid as it is instead of integrating it: a settled
+            liquid in a still cup is at rest, and what the solver would add is its numerical
+            jitter (surface particles at several cm/s). Any cup motion wakes it at once. The
+            physics engines' sleeping of resting bodies, applied to the liquid.
         pair_loops: how the neighbour sums run. "half" (CPU only): one thread walks the
             particles in order and evaluates each pair once, adding its term to both particles
             (the sums are symmetric or antisymmetric in i, j), so no loop is handed to the
@@ -124,6 +133,7 @@ class PBFFluid:
         particle_capacity: int = 0,
         profile_capacity: int = 0,
         pair_loops: str = "auto",
+        sleep_after: float | None = None,
     ) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
@@ -216,6 +226,10 @@ class PBFFluid:
         self.rest_speed = float(rest_speed)
         self.max_speed = 10.0  # m/s, far above robot-induced liquid speeds
         self.rest_substeps = int(rest_substeps)
+        if sleep_after is not None and not (math.isfinite(sleep_after) and sleep_after >= 0):
+            raise ValueError(f"sleep_after must be None or a finite number of seconds >= 0, "
+                             f"got {sleep_after}")
+        self.sleep_after = None if sleep_after is None else float(sleep_after)
         self.n_table = 64
         psi_w, psi_g = wall_tables(s, h, s0, self.n_table)
         self.max_nb = 64
@@ -326,7 +340,7 @@ class PBFFluid:
         self.psiG = ti.field(ti.f32, self.n_table + 1)
         # F(3), tau(3), vmax, n_in_cup, n_spilled, n_act: written by _reduce straight into this
         # host array (an ndarray argument), which saves a separate to_numpy launch per step.
-        self._out = np.zeros((E, 10), np.float32)
+        self._out = np.zeros((E, 11), np.float32)
         self._vec3 = vec3
 
         self.offset.from_numpy(self.cavity_offset.astype(np.float32))
@@ -346,6 +360,9 @@ class PBFFluid:
         self._vmax = 0.0
         self._wrench = np.zeros((E, 6), np.float64)
         self._counts = np.zeros((E, 3), np.int64)  # in-cup, spilled(+frozen), active
+        self._num_falling = 0  # spilled particles not yet frozen, all envs
+        self._still_time = 0.0  # s every cup has stood still (for sleep_after)
+        self._still_pose: NDArray[np.float64] | None = None  # where they came to rest
         self.last_num_substeps = 0
 
     # ================================================================== validation helpers
@@ -1182,6 +1199,7 @@ class PBFFluid:
             n_in = 0
             n_sp = 0
             n_act = 0
+            n_falling = 0
             for k in range(self.P):
                 i = e * self.P + k
                 st = self.state[i]
@@ -1197,6 +1215,8 @@ class PBFFluid:
                         n_sp += 1
                     if st != FROZEN:
                         vmax = ti.max(vmax, self.vel[i].norm())
+                    if st == SPILLED:
+                        n_falling += 1
             for a in ti.static(range(3)):
                 out[e, a] = f[a]
                 out[e, 3 + a] = tq[a]
@@ -1204,6 +1224,7 @@ class PBFFluid:
             out[e, 7] = n_in
             out[e, 8] = n_sp
             out[e, 9] = n_act
+            out[e, 10] = n_falling
 
     def _collect(self, duration: float | None) -> None:
         out = self._out.astype(np.float64)
@@ -1214,6 +1235,7 @@ class PBFFluid:
             self._wrench = np.zeros((self.num_envs, 6))
         self._vmax = float(out[:, 6].max()) if len(out) else 0.0
         self._counts = out[:, 7:10].round().astype(np.int64)
+        self._num_falling = int(out[:, 10].sum().round())
 
     # ================================================================== public API
     def set_cavities(self, cavity: CupCavity | Sequence[CupCavity],
@@ -1329,6 +1351,7 @@ class PBFFluid:
         self._collect(None)
         wrench[envs] = 0.0
         self._wrench = wrench
+        self._still_pose, self._still_time = None, 0.0  # a refilled liquid starts awake
 
     def _num_substeps(self, poses: NDArray[np.float64], dt: float) -> int:
         prev = self._prev_pose.astype(np.float64)
@@ -1353,6 +1376,9 @@ class PBFFluid:
         if not math.isfinite(dt) or dt <= 0:
             raise ValueError(f"dt must be a finite positive number of seconds, got {dt}")
         poses = self._poses(cup_poses, self.num_envs).astype(np.float32).astype(np.float64)
+        if self._sleeps(poses, dt):
+            self.last_num_substeps = 0
+            return
         n = self._num_substeps(poses, dt)
         self.last_num_substeps = n
         prev = self._prev_pose.astype(np.float64)
@@ -1377,6 +1403,24 @@ class PBFFluid:
             self._reduce(self._out)
         self._collect(dt)
         self._prev_pose = poses.astype(np.float32)
+
+    def _sleeps(self, poses: NDArray[np.float64], dt: float) -> bool:
+        """Whether this step is skipped under ``sleep_after``. Stillness is measured from the
+        pose each cup had when it came to rest, so a slow creep also wakes the liquid."""
+        if self.sleep_after is None:
+            return False
+        anchor = self._still_pose
+        if anchor is not None:
+            moved = np.abs(anchor[:, :3] - poses[:, :3]).max()
+            dot = np.clip(np.abs(np.sum(anchor[:, 3:] * poses[:, 3:], axis=1)), 0.0, 1.0)
+            turned = float((2.0 * np.arccos(dot)).max())
+        if (anchor is None or moved > SLEEP_DISTANCE or turned > SLEEP_ANGLE
+                or self._num_falling):
+            self._still_pose = poses.copy()
+            self._still_time = 0.0
+            return False
+        self._still_time += dt
+        return self._still_time > self.sleep_after
 
     def positions(self) -> NDArray[np.float32]:
         """(num_envs, P, 3) world positions (m); inactive slots are NaN."""
@@ -1451,13 +1495,17 @@ class PBFFluid:
             "prev_pose": self._prev_pose.copy(),
             "max_speed": np.array([self._vmax], np.float32),
             "wrench": self._wrench.astype(np.float32),
+            "still_time": np.array([self._still_time], np.float32),
+            "still_pose": (self._prev_pose if self._still_pose is None
+                           else self._still_pose).astype(np.float32),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         E, P = self.num_envs, self.P
         shapes = {"positions": (E, P, 3), "velocities": (E, P, 3), "active": (E, P),
                   "spilled": (E, P), "frozen": (E, P), "rest_steps": (E, P),
-                  "prev_pose": (E, 7), "max_speed": (1,), "wrench": (E, 6)}
+                  "prev_pose": (E, 7), "max_speed": (1,), "wrench": (E, 6),
+                  "still_time": (1,), "still_pose": (E, 7)}
         arrs: dict[str, NDArray] = {}
         for k, shp in shapes.items():
             if k not in state:
@@ -1484,3 +1532,5 @@ class PBFFluid:
         self._collect(None)
         self._vmax = float(np.float32(arrs["max_speed"][0]))
         self._wrench = arrs["wrench"].astype(np.float64)
+        self._still_time = float(np.asarray(state["still_time"]).reshape(-1)[0])
+        self._still_pose = np.asarray(state["still_pose"], np.float64).reshape(E, 7)

@@ -1,36 +1,44 @@
-"""Generate stability-screened FMB demonstrations as ManiSkill trajectory files.
+"""Generate stability-screened FMB demonstrations as ManiSkill trajectory files, with the
+training observations recorded (no separate replay pass).
 
-    python scripts/generate_demos.py --out /data/fmb/demos --num-episodes 100 --num-workers 2
-    python scripts/generate_demos.py ... --no-filter          # the "w/o Traj. Filter" ablation set
+    python scripts/generate_demos.py --num-episodes 400 --num-workers 2   # rgbd 64x64, train
+    python scripts/generate_demos.py ... --obs-mode state                 # no images
+    python scripts/generate_demos.py ... --no-filter      # the "w/o Traj. Filter" ablation set
     python scripts/generate_demos.py ... --judge openai --judge-url http://127.0.0.1:8000/v1 \
-        --judge-model Qwen/Qwen3-VL-8B-Instruct            # a local VLM server as grasp judge
+        --judge-model Qwen/Qwen3-VL-8B-Instruct          # a local VLM server as grasp judge
 
-Rerunning with the same settings resumes (finished episodes are skipped). Replay to get
-observations:
-    python -m fmb_tasks.replay --traj-path OUT/trajectory.h5 -o rgbd --use-env-states --save-traj
+The dataset goes to ``$FMB_DATA_DIR/demos/<split>-<obs mode>-<size>`` unless ``--out`` says
+otherwise. Rerunning with the same settings resumes (finished episodes are skipped; a larger
+``--num-episodes`` extends the set); other settings into the same folder are refused.
+``python scripts/dataset_info.py DIR`` summarises a dataset.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import tyro
-
-from fmb_tasks.datagen.pipeline import GenerationSettings, generate
+from fmb_tasks import cli
 
 
 @dataclass
 class Args:
-    out: Path
-    """Output directory (outside git); episodes/, log.jsonl, trajectory.h5/.json, summary.json."""
+    out: Path | None = None
+    """Dataset folder (outside git); default $FMB_DATA_DIR/demos/<split>-<obs mode>-<size>."""
     split: str = "train"
     num_episodes: int = 10
     num_workers: int = 1
     """Processes (the CPU simulator holds one env per process)."""
     seed: int = 0
     """Episode i uses config i % num_configs(split) and seed seed + i."""
+    obs_mode: str = "rgbd"
+    """Observations recorded with each demo: state, state_dict, rgbd or pointcloud."""
+    image_size: int = 64
+    """Camera resolution (square) for rgbd and pointcloud: 64, 128 or 256."""
+    fluid_state_every: int = 10
+    """Control steps between stored liquid states (1: every step)."""
     filter: bool = True
     """Tilt and fluid screens; --no-filter keeps every kinematically feasible plan."""
     judge: str = "geometric"
@@ -42,16 +50,25 @@ class Args:
 
 
 def main(args: Args) -> None:
+    # One software-rendering thread per worker: the workers already fill the cores.
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    from fmb_tasks.datagen.pipeline import GenerationSettings, default_out, generate
+
     settings = GenerationSettings(split=args.split, num_episodes=args.num_episodes,
                                   seed=args.seed, filter=args.filter, judge=args.judge,
                                   judge_url=args.judge_url, judge_model=args.judge_model,
-                                  judge_timeout=args.judge_timeout, save_video=args.save_video)
-    summary = generate(settings, args.out, num_workers=args.num_workers)
+                                  judge_timeout=args.judge_timeout, obs_mode=args.obs_mode,
+                                  image_size=args.image_size,
+                                  fluid_state_every=args.fluid_state_every,
+                                  save_video=args.save_video)
+    settings.validate()
+    out = args.out if args.out is not None else default_out(settings)
+    summary = generate(settings, out, num_workers=args.num_workers)
     print(json.dumps({k: summary[k] for k in ("episodes", "accepted", "acceptance_rate",
                                               "episodes_ended_at", "stage_counts",
                                               "rejection_reasons", "demos_per_hour")}, indent=2))
-    print(f"wrote {args.out}/trajectory.h5 (+.json), log.jsonl and summary.json")
+    print(f"wrote {out}/trajectory.h5 (+.json), log.jsonl, summary.json and manifest.json")
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    cli.run(main, Args)

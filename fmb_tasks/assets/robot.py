@@ -34,10 +34,15 @@ from mani_skill.agents.robots.panda.panda_wristcam import PandaWristCam
 
 from fmb_tasks.assets.cache import asset_cache_dir, build_atomically
 
-VISUAL_VERSION = 1
+VISUAL_VERSION = 2
 SOURCE_DIR = Path(PACKAGE_ASSET_DIR) / "robots" / "panda"
 SOURCE_URDF = SOURCE_DIR / "panda_v3.urdf"
 DEFAULT_CELL = 0.003  # m: below the ~5 mm a 128x128 sensor pixel covers at 0.5 m
+# Links 0-6 are seen only from the front camera, 0.4 m away or more, where a 128x128 pixel
+# covers 5 mm or more; the wrist camera sees the hand, the fingers and at most link 7.
+FAR_LINKS = ("link0.glb", "link1.glb", "link2.glb", "link3.glb", "link4.glb", "link5.glb",
+             "link6.glb")
+DEFAULT_FAR_CELL = 0.006  # m: the surface moves < 5.2 mm, about one such pixel
 MIN_FACES_TO_DECIMATE = 500
 _CAMERA_MESH = "realsense2_description/meshes/d415.stl"
 
@@ -83,14 +88,14 @@ def _decimate_glb(source: Path, target: Path, cell: float) -> None:
     scene.export(target)
 
 
-def _write_light_copy(directory: Path, cell: float) -> None:
+def _write_light_copy(directory: Path, cell: float, far_cell: float) -> None:
     urdf = SOURCE_URDF.read_text()
     visual_dir = directory / "visual_light"
     visual_dir.mkdir()
     for glb in sorted(set(re.findall(r'filename="(franka_description/meshes/visual/[^"]+)"',
                                      urdf))):
         name = Path(glb).name
-        _decimate_glb(SOURCE_DIR / glb, visual_dir / name, cell)
+        _decimate_glb(SOURCE_DIR / glb, visual_dir / name, far_cell if name in FAR_LINKS else cell)
         urdf = urdf.replace(f'filename="{glb}"', f'filename="visual_light/{name}"')
     # The D415: its visual becomes its own collision box, placed like the collision box.
     link = re.search(r'<link name="camera_link">.*?</link>', urdf, re.S)
@@ -116,17 +121,19 @@ def _write_light_copy(directory: Path, cell: float) -> None:
     (directory / "complete").write_text(f"{VISUAL_VERSION}\n")
 
 
-def light_panda_urdf(cache_dir: Path | None = None, cell: float = DEFAULT_CELL) -> Path:
+def light_panda_urdf(cache_dir: Path | None = None, cell: float = DEFAULT_CELL,
+                     far_cell: float = DEFAULT_FAR_CELL) -> Path:
     """Path of the render-light ``panda_v3.urdf`` copy (built on first use, ~2 s).
 
     Written into a temporary folder and renamed into place, so concurrent processes (the
     evaluation's workers) never load half-written files.
     """
-    if cell <= 0:
-        raise ValueError(f"cell must be a positive length in m, got {cell}")
+    if cell <= 0 or far_cell <= 0:
+        raise ValueError(f"cell and far_cell must be positive lengths in m, got {cell}, "
+                         f"{far_cell}")
     root = Path(cache_dir) if cache_dir is not None else asset_cache_dir("robots")
-    final = root / f"panda_v3_light-v{VISUAL_VERSION}-{cell * 1000:.2f}mm"
-    build_atomically(final, lambda tmp: _write_light_copy(tmp, cell),
+    final = root / f"panda_v3_light-v{VISUAL_VERSION}-{cell * 1000:.2f}-{far_cell * 1000:.2f}mm"
+    build_atomically(final, lambda tmp: _write_light_copy(tmp, cell, far_cell),
                      lambda d: (d / "complete").is_file())
     return final / SOURCE_URDF.name
 

@@ -27,6 +27,7 @@ from transforms3d.quaternions import axangle2quat, mat2quat, qmult
 
 from fmb_tasks.datagen.grasps import GraspCandidate
 from fmb_tasks.datagen.scene import SceneGeometry
+from fmb_tasks.datagen.stage_clock import StageClock
 from fmb_tasks.datagen.timing import (
     CartesianPath,
     TimedPath,
@@ -148,6 +149,7 @@ class TransportPlanner:
         self._tcp_index = self.planner.link_name_2_idx[MOVE_GROUP]
         self._joint_limits = np.asarray(self.planner.joint_limits, dtype=np.float64)
         self._rng = np.random.default_rng(0)
+        self.clock = StageClock()  # time scaling vs the rest of planning, read by the pipeline
 
     # --------------------------------------------------------------- kinematics --
     def _to_base(self, pose: np.ndarray) -> np.ndarray:
@@ -265,7 +267,9 @@ class TransportPlanner:
         if len(waypoints) < 2:
             return hold(waypoints[0], self.control_dt, self.control_dt)
         try:
-            return time_parametrize(arc_length(waypoints), waypoints, limits, self.control_dt)
+            with self.clock("time_scaling"):
+                return time_parametrize(arc_length(waypoints), waypoints, limits,
+                                        self.control_dt)
         except RuntimeError as error:
             raise PlanningError(f"timing: {error}") from error
 
@@ -281,8 +285,9 @@ class TransportPlanner:
                           for f in s / curve.length])
         q = self._ik_path(curve(s), quats, seed, what, check_collision)
         try:
-            motion = time_parametrize(s, q[:, :ARM_DOF], limits, self.control_dt,
-                                      cartesian=curve)
+            with self.clock("time_scaling"):
+                motion = time_parametrize(s, q[:, :ARM_DOF], limits, self.control_dt,
+                                          cartesian=curve)
         except RuntimeError as error:
             raise PlanningError(f"timing: {error} along the {what}") from error
         return motion, q[-1]

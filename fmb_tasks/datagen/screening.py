@@ -18,6 +18,7 @@ import torch
 from transforms3d.quaternions import quat2mat
 
 from fmb_tasks.datagen.planner import Plan
+from fmb_tasks.datagen.recording import ExecutionRecord
 
 SETTLE_STEPS = 10  # control steps holding the last target, so the robot comes to rest
 
@@ -68,9 +69,12 @@ def _surface_level(env) -> float | None:
     return float(np.percentile(local[:, 2], 98))
 
 
-def execute_plan(env, plan: Plan, settings: ScreenSettings, rim_height: float) -> Execution:
+def execute_plan(env, plan: Plan, settings: ScreenSettings, rim_height: float,
+                 record: ExecutionRecord | None = None,
+                 frames: list[np.ndarray] | None = None) -> Execution:
     """Run ``plan``'s pd_joint_pos actions from the current (just reset) state; ``rim_height``
-    is the rim's height in the cup frame (m)."""
+    is the rim's height in the cup frame (m). ``record`` collects every step's state and
+    result; ``frames``, when given, receives a rendered video frame per step."""
     actions = plan.actions()
     actions = np.concatenate([actions, np.repeat(actions[-1:], SETTLE_STEPS, axis=0)])
     untouched = range(min(5, plan.step_of("approach")), plan.step_of("approach"))
@@ -87,7 +91,12 @@ def execute_plan(env, plan: Plan, settings: ScreenSettings, rim_height: float) -
         return max(0.0, max(later) - rest_level) / max(rim_height - rest_level, 1e-3)
 
     for step, action in enumerate(actions):
-        _, _, _, _, info = env.step(torch.as_tensor(action)[None])
+        action = torch.as_tensor(action)[None]
+        _, reward, terminated, truncated, info = env.step(action)
+        if record is not None:
+            record.add(action, reward, terminated, truncated, info)
+        if frames is not None:
+            frames.append(np.asarray(env.render()[0].cpu().numpy(), dtype=np.uint8))
         tcp_poses.append(env.unwrapped.agent.tcp.pose.raw_pose[0].cpu().tolist())
         tilt = _first(info["tilt_deg"])
         max_tilt = max(max_tilt, tilt)

@@ -65,6 +65,8 @@ class CupTransportEnv(BaseEnv):
     - ``particle_spacing`` (0.005 m): liquid resolution, about 1-2.4k particles per cup;
     - ``fluid_two_way`` (True): also apply the sloshing force to the cup (CPU backend);
     - ``liquid_in_sensors`` (False): draw the liquid into the RGB observations;
+    - ``fluid_sleep_after`` (1.0 s, None: never): hold the liquid at rest once the cup has
+      stood still this long (``fluid.PBFFluid``'s ``sleep_after``); any cup motion wakes it;
     - ``robot_init_qpos_noise`` (0.02 rad);
     - ``robot_visuals`` ("light"): the Panda's visual meshes, one of
       ``fmb_tasks.assets.robot.ROBOT_VISUALS``. "light" replaces the wrist camera's 425k-triangle
@@ -90,6 +92,7 @@ class CupTransportEnv(BaseEnv):
         particle_spacing: float = 0.005,
         fluid_two_way: bool = True,
         liquid_in_sensors: bool = False,
+        fluid_sleep_after: float | None = 1.0,
         num_envs: int = 1,
         reconfiguration_freq: int | None = None,
         **kwargs: Any,
@@ -113,6 +116,7 @@ class CupTransportEnv(BaseEnv):
         self.fluid_two_way = bool(fluid_two_way)
         # Draw the particles into the RGB observations too (videos always show them).
         self.liquid_in_sensors = bool(liquid_in_sensors)
+        self.fluid_sleep_after = fluid_sleep_after
         self.liquid: CupLiquid | None = None
         self.robot_init_qpos_noise = robot_init_qpos_noise
         self.episode_configs: list[EpisodeConfig] = []
@@ -232,7 +236,8 @@ class CupTransportEnv(BaseEnv):
         if self.fluid_enabled:
             if self.liquid is None:
                 device = "cuda" if self.gpu_sim_enabled else "cpu"
-                self.liquid = CupLiquid(self.num_envs, self.particle_spacing, device)
+                self.liquid = CupLiquid(self.num_envs, self.particle_spacing, device,
+                                        sleep_after=self.fluid_sleep_after)
             boxes = np.array([[*c.platform_center_xy, c.platform_height / 2, c.platform_half_size,
                                c.platform_half_size, c.platform_height / 2]
                               for c in self.episode_configs])
@@ -340,13 +345,19 @@ class CupTransportEnv(BaseEnv):
         acc[:, 7:16] = torch.cat([hist[:, 1], hist[:, 2], tcp], dim=-1)
         acc[:, 0] += 1
         if hasattr(self, "cup"):
-            acc[:, 5] = torch.maximum(acc[:, 5], self.agent.is_grasping(self.cup).float())
+            # The contact query is the costliest part of a state step; evaluate() of the same
+            # step reuses it.
+            self._step_grasped = self.agent.is_grasping(self.cup)
+            acc[:, 5] = torch.maximum(acc[:, 5], self._step_grasped.float())
 
     # ---------------------------------------------------------------------- evaluation --
     def evaluate(self) -> dict[str, Any]:
         cup_pose = self.cup.pose
         tilt = self.cup_tilt()
-        is_grasped = self.agent.is_grasping(self.cup)
+        is_grasped = getattr(self, "_step_grasped", None)
+        self._step_grasped = None
+        if is_grasped is None:
+            is_grasped = self.agent.is_grasping(self.cup)
         offset = cup_pose.p[:, :2] - self.goal_pos[:, :2]
         inside = torch.all(offset.abs() <= (self.platform_half_size - 0.5 *
                                             self.cup_bottom_radius)[:, None], dim=-1)
@@ -479,12 +490,14 @@ class CupTransportEnv(BaseEnv):
         return torch.as_tensor(out, device=images.device)
 
     # ------------------------------------------------------------------- state dicts --
-    def get_state_dict(self) -> dict:
+    def get_state_dict(self, include_fluid: bool = True) -> dict:
+        """ManiSkill's state plus ``task`` (running metrics) and ``fluid`` (the liquid, left
+        out with ``include_fluid=False``: recorders that store it only every few steps)."""
         state = super().get_state_dict()
         # Every entry is (num_envs, D): ManiSkill's replay tool indexes states as 2-D arrays.
         state["task"] = {"accumulators": self._accumulators.clone(),
                          "spill_fraction": self.spill_fraction[:, None].clone()}
-        if self.liquid is not None:
+        if self.liquid is not None and include_fluid:
             state["fluid"] = self._fluid_state_per_env()
         return state
 
@@ -503,11 +516,16 @@ class CupTransportEnv(BaseEnv):
             elif per_env.dtype == np.bool_:
                 per_env = per_env.astype(np.uint8)
             out[key] = torch.as_tensor(np.ascontiguousarray(per_env), device=self.device)
+        # Recorders store the liquid every few steps and zeros with stored == 0 in between.
+        out["stored"] = torch.ones((self.num_envs, 1), dtype=torch.uint8, device=self.device)
         return out
 
     def _load_fluid_state(self, saved: dict, env_idx: torch.Tensor | None) -> None:
         rows = slice(None) if env_idx is None else env_idx.cpu().numpy()
         merged = {}
+        stored = saved.get("stored")
+        if stored is not None and not np.asarray(torch.as_tensor(stored).cpu()).any():
+            return  # a step between the recorder's liquid keyframes: the liquid runs on
         for key, template in self.liquid.state_dict().items():
             template = np.asarray(template)
             if key not in saved:
@@ -524,6 +542,7 @@ class CupTransportEnv(BaseEnv):
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None) -> None:
         super().set_state_dict(state, env_idx)
+        self._step_grasped = None
         task = state.get("task")
         if task is None:
             # Older trajectory files hold only PhysX state; keep the running accumulators.

@@ -51,7 +51,8 @@ def _capacities(spacing: float) -> tuple[int, int]:
 class CupLiquid:
     """The liquid of every sub-scene, stepped at each physics step from the cup poses."""
 
-    def __init__(self, num_envs: int, particle_spacing: float, device: str) -> None:
+    def __init__(self, num_envs: int, particle_spacing: float, device: str,
+                 sleep_after: float | None = None) -> None:
         particles, points = _capacities(particle_spacing)
         largest = max((build_cup_asset(p) for d in ("train", "ood") for _, p in cup_instances(d)),
                       key=lambda a: a.cavity_volume)
@@ -60,7 +61,7 @@ class CupLiquid:
             fill_height=0.5 * float(largest.cavity_heights[-1]),
             particle_spacing=particle_spacing, device=device,
             cavity_offset=largest.cavity_floor_z,
-            particle_capacity=particles, profile_capacity=points)
+            particle_capacity=particles, profile_capacity=points, sleep_after=sleep_after)
         self.num_envs = num_envs
         self._slosh = np.zeros((num_envs, 3))
 

@@ -1,5 +1,6 @@
-"""End to end on CPU: one episode generated with the liquid, screened, recorded, loaded by
-ManiSkill's dataset class and replayed to success; a planted jerky plan fails the screens."""
+"""End to end on CPU: one episode generated with the liquid, screened, recorded with its RGB-D
+observations, loaded by ManiSkill's dataset class and by the policies' loader, and replayed to
+the same observations and spill; a planted jerky plan fails the screens."""
 
 from __future__ import annotations
 
@@ -20,7 +21,8 @@ from fmb_tasks.datagen.screening import ScreenSettings, execute_plan
 from fmb_tasks.datagen.timing import TimedPath
 
 # Coarser liquid than the default keeps the test quick; the pipeline is the same.
-SETTINGS = GenerationSettings(split="train", num_episodes=1, seed=0, particle_spacing=0.007)
+SETTINGS = GenerationSettings(split="train", num_episodes=1, seed=0, particle_spacing=0.007,
+                              obs_mode="rgbd", image_size=64, fluid_state_every=10)
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +56,7 @@ def test_one_episode_is_generated_screened_and_recorded(generated) -> None:
     with h5py.File(out / "trajectory.h5") as f:
         actions = f["traj_0"]["actions"][:]
         assert "fluid" in f["traj_0"]["env_states"]
+        assert f["traj_0"]["obs"]["sensor_data"]["front_camera"]["depth"].shape[1:] == (64, 64, 1)
         assert bool(f["traj_0"]["success"][-1])
     assert actions.shape == (episode["elapsed_steps"], 8)
     assert np.all(actions[: grasp["step"], -1] > 0) and np.all(
@@ -65,6 +68,10 @@ def test_one_episode_is_generated_screened_and_recorded(generated) -> None:
     assert again["episodes"] == 1 and len((out / "log.jsonl").read_text().splitlines()) == 1
     with pytest.raises(ValueError, match="different settings"):
         generate(replace(SETTINGS, filter=False), out, num_workers=1, progress=False)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["split"] == "train" and manifest["counts"] == {"episodes": 1, "accepted": 1}
+    assert manifest["settings"]["obs_mode"] == "rgbd" and len(manifest["runs"]) == 2
+    assert "obs/sensor_data/hand_camera/rgb" in manifest["observations"]
 
 
 def test_maniskill_tools_read_the_demos(generated) -> None:
@@ -72,23 +79,77 @@ def test_maniskill_tools_read_the_demos(generated) -> None:
 
     out, _ = generated
     meta = json.loads((out / "trajectory.json").read_text())
-    dataset = ManiSkillTrajectoryDataset(str(out / "trajectory.h5"))
-    assert len(dataset) == meta["episodes"][0]["elapsed_steps"]
-    assert dataset[0]["action"].shape == (8,)
+    steps = meta["episodes"][0]["elapsed_steps"]
+    dataset = ManiSkillTrajectoryDataset(str(out / "trajectory.h5"), load_count=-1)
+    assert len(dataset) == steps
+    item = dataset[0]
+    assert item["action"].shape == (8,)
+    assert item["obs"]["sensor_data"]["hand_camera"]["rgb"].shape == (64, 64, 3)
+    assert meta["env_info"]["env_kwargs"]["obs_mode"] == "rgbd"
 
+
+def test_policy_loader_reads_the_recorded_observations(generated) -> None:
+    from policies.common.dataset import load_episodes
+
+    out, _ = generated
+    (episode,) = load_episodes(out, cameras=("front_camera", "hand_camera"), image_size=64)
+    meta = json.loads((out / "trajectory.json").read_text())
+    steps = meta["episodes"][0]["elapsed_steps"]
+    assert episode.length == steps
+    assert episode.images["front_camera"].shape[0] == steps + 1
+    assert episode.images["front_camera"].shape[-2:] == (64, 64)
+
+
+def test_demos_are_small_and_store_the_liquid_every_few_steps(generated) -> None:
+    out, _ = generated
+    with h5py.File(out / "trajectory.h5") as f:
+        stored = f["traj_0"]["env_states"]["fluid"]["stored"][:, 0]
+        steps = len(f["traj_0"]["actions"])
+    expected = np.zeros(steps + 1, bool)
+    expected[::SETTINGS.fluid_state_every] = True
+    expected[-1] = True
+    np.testing.assert_array_equal(stored.astype(bool), expected)
+    size = (out / "episodes" / "ep_00000.h5").stat().st_size
+    assert size < 4e6, size
+
+
+def test_replay_from_env_states_reproduces_observations_and_spill(generated) -> None:
+    """``fmb_tasks.replay --use-env-states -o rgbd`` steps the recorded actions from each
+    recorded state: its pictures match the ones rendered at generation, and the liquid, stored
+    every 10 steps only, runs on between them to the recorded spill."""
+    out, _ = generated
+    meta = json.loads((out / "trajectory.json").read_text())
     result = subprocess.run(
         [sys.executable, "-m", "fmb_tasks.replay", "--traj-path", str(out / "trajectory.h5"),
-         "--use-env-states", "-o", "state", "--save-traj"],
+         "--use-env-states", "-o", "rgbd", "--save-traj"],
         capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-2000:]
-    replayed = list(out.glob("trajectory.state.pd_joint_pos.*.h5"))
+    replayed = list(out.glob("trajectory.rgbd.pd_joint_pos.*.h5"))
     assert len(replayed) == 1, result.stdout[-2000:]
     replayed_meta = json.loads(replayed[0].with_suffix(".json").read_text())
     # The replay keeps the pipeline's annotations (ManiSkill's own replay drops them).
     assert replayed_meta["episodes"][0]["fmb"] == meta["episodes"][0]["fmb"]
-    with h5py.File(replayed[0]) as f:
-        assert bool(f["traj_0"]["success"][-1])
-        assert f["traj_0"]["obs"].shape[0] == meta["episodes"][0]["elapsed_steps"] + 1
+    with h5py.File(replayed[0]) as new, h5py.File(out / "trajectory.h5") as old:
+        assert bool(new["traj_0"]["success"][-1])
+        # The replay's observation t comes from stepping PhysX from recorded state t - 1, which
+        # restores poses and velocities but not contact caches: once the fingers touch the cup
+        # the joints differ by up to ~3e-4 rad, and pixels on edges can flip.
+        for cam in ("front_camera", "hand_camera"):
+            ours, theirs = (f["traj_0"]["obs"]["sensor_data"][cam] for f in (old, new))
+            depth_ours, depth_theirs = ours["depth"][:], theirs["depth"][:]
+            assert (depth_ours != depth_theirs).mean() <= DEPTH_PIXELS_TOLERANCE, cam
+            difference = np.abs(ours["rgb"][:].astype(float) - theirs["rgb"][:])
+            assert difference.mean() <= RGB_REPLAY_TOLERANCE, (cam, difference.mean())
+        spill = (f["traj_0"]["env_states"]["task"]["spill_fraction"][:, 0] for f in (old, new))
+        np.testing.assert_allclose(*spill, atol=SPILL_REPLAY_TOLERANCE)
+
+
+# Measured on the test's episode: 0.05% (front) and 1.0% (wrist) of depth pixels differ, nearly
+# all after the grasp; RGB differs by 0.002 and 0.047 grey levels on average; the replayed
+# spill equals the recorded one at every step. The bounds leave a few times that.
+DEPTH_PIXELS_TOLERANCE = 0.03  # fraction of all depth pixels of the episode
+RGB_REPLAY_TOLERANCE = 0.25  # grey levels, mean over all pixels
+SPILL_REPLAY_TOLERANCE = 0.005  # fraction of the liquid
 
 
 def test_screens_reject_a_planted_jerky_transport(generated) -> None:
@@ -122,10 +183,9 @@ def test_screens_reject_a_planted_jerky_transport(generated) -> None:
     jerky_run = execute_plan(env, jerky, ScreenSettings(), geometry.rim_height)
     assert not jerky_run.accepted
     assert jerky_run.stage in ("tilt_screen", "fluid_screen", "task"), jerky_run.reason
-    # The screened plan of this episode passed with far less tilt (first test's episode).
-    out, _ = generated
-    meta = json.loads((out / "trajectory.json").read_text())
-    assert jerky_run.max_tilt_deg > 2 * meta["episodes"][0]["fmb"]["screening"]["max_tilt_deg"]
+    # It fails for what the screens measure: spill, slosh or tilt beyond their limits.
+    assert (jerky_run.spill_fraction > 0.01 or jerky_run.slosh_ratio > 0.6
+            or jerky_run.max_tilt_deg > 15), jerky_run.summary()
 
 
 def test_expert_plans_depend_only_on_the_episode(generated) -> None:

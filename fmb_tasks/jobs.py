@@ -1,0 +1,114 @@
+"""Run independent episodes (demo generation, evaluation trials) in worker processes, resumably.
+
+One runner for every job of that kind: ``run_jobs`` hands jobs to spawned worker processes (the
+CPU simulator holds one env per process, and each worker keeps its env and compiled liquid
+solver between jobs), calls ``on_result`` in the parent as each job finishes, and survives
+workers that die: a worker killed in the middle of a job (out of memory, a segfault, a kill)
+breaks the pool, which is rebuilt, and every job that had not returned runs again. The parent
+appends each result to a JSON-lines log as it arrives (``JsonlLog``), so a run that is itself
+killed resumes from the log: nothing finished is lost and nothing is counted twice.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import Any, TypeVar
+
+Job = TypeVar("Job")
+Result = TypeVar("Result")
+
+
+class WorkerDiedError(RuntimeError):
+    """Workers kept dying: the same jobs broke the pool more than ``max_pool_restarts`` times."""
+
+
+def run_jobs(jobs: Iterable[Job], work: Callable[[Job], Result], num_workers: int,
+             on_result: Callable[[Job, Result], None], max_pool_restarts: int = 3) -> None:
+    """``work(job)`` for every job, ``on_result(job, result)`` in this process as each ends.
+
+    ``num_workers == 1`` runs in this process. Otherwise each of ``num_workers`` spawned
+    processes runs one job at a time; ``work`` must be importable (a module-level function).
+    """
+    if num_workers < 1:
+        raise ValueError(f"num_workers must be >= 1, got {num_workers}")
+    unfinished = list(jobs)
+    if num_workers == 1:
+        for job in unfinished:
+            on_result(job, work(job))
+        return
+    restarts = 0
+    while unfinished:
+        try:
+            _run_pool(unfinished, work, num_workers, on_result)
+        except BrokenProcessPool as error:
+            restarts += 1
+            if restarts > max_pool_restarts:
+                raise WorkerDiedError(f"worker processes died {restarts} times; "
+                                      f"{len(unfinished)} jobs did not finish") from error
+
+
+def _run_pool(unfinished: list[Job], work: Callable[[Job], Result], num_workers: int,
+              on_result: Callable[[Job, Result], None]) -> None:
+    """Run ``unfinished`` in one pool, removing each job from it as its result is handled."""
+    with ProcessPoolExecutor(max_workers=min(num_workers, len(unfinished)),
+                             mp_context=mp.get_context("spawn")) as pool:
+        queue = list(unfinished)
+        running: dict[Future, Job] = {}
+
+        def fill() -> None:
+            # Only as many jobs in flight as workers: a broken pool then reruns at most those.
+            while queue and len(running) < num_workers:
+                job = queue.pop(0)
+                running[pool.submit(work, job)] = job
+
+        fill()
+        while running:
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                job = running.pop(future)
+                result = future.result()  # raises BrokenProcessPool if a worker died
+                unfinished.remove(job)
+                on_result(job, result)
+            fill()
+
+
+class JsonlLog:
+    """An append-only log of finished jobs, one JSON object per line, keyed by ``key``.
+
+    A run killed while writing leaves a torn last line: reading drops it (that job reruns) and
+    rewrites the file without it. A torn line anywhere else is corruption and raises."""
+
+    def __init__(self, path: Path, key: Callable[[dict[str, Any]], Any]) -> None:
+        self.path = Path(path)
+        self.key = key
+
+    def load(self) -> dict[Any, dict[str, Any]]:
+        done: dict[Any, dict[str, Any]] = {}
+        if not self.path.exists():
+            return done
+        lines = self.path.read_text().splitlines()
+        kept = []
+        for number, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                if number != len(lines) - 1:
+                    raise ValueError(f"{self.path}: line {number + 1} is not JSON; the log is "
+                                     f"corrupt (only a torn last line is repaired)") from None
+                self.path.write_text("".join(f"{k}\n" for k in kept))
+                break
+            kept.append(line)
+            done[self.key(record)] = record
+        return done
+
+    def append(self, record: dict[str, Any]) -> None:
+        with self.path.open("a") as sink:
+            sink.write(json.dumps(record) + "\n")
+            sink.flush()

@@ -65,13 +65,16 @@ def _stack(items: list[Any]) -> Any:
 @contextmanager
 def observations_off(env) -> Iterator[None]:
     """Steps inside skip building observations (ManiSkill's ``"none"`` obs mode)."""
+    from mani_skill.envs.utils.observations import parse_obs_mode_to_struct
+
     base = env.unwrapped
-    mode = base._obs_mode  # noqa: SLF001 - ManiSkill keeps no public setter
-    base._obs_mode = "none"  # noqa: SLF001
+    # ManiSkill keeps no public setter; step() reads both the mode and its parsed struct.
+    mode, struct = base._obs_mode, base.obs_mode_struct  # noqa: SLF001
+    base._obs_mode, base.obs_mode_struct = "none", parse_obs_mode_to_struct("none")  # noqa: SLF001
     try:
         yield
     finally:
-        base._obs_mode = mode  # noqa: SLF001
+        base._obs_mode, base.obs_mode_struct = mode, struct  # noqa: SLF001
 
 
 class ExecutionRecord:

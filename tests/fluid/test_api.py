@@ -215,3 +215,37 @@ def test_half_pair_loops_match_full_pair_loops(cup_sim: fluid.PBFFluid, settled_
                                    atol=1e-4)
     moved = np.linalg.norm(half_pos[0] - settled_state["positions"][0], axis=1)
     assert np.nanmedian(moved[~frozen]) > 0.004  # the test really moved the liquid
+
+
+def test_liquid_sleeps_in_a_still_cup_and_wakes_when_it_moves(
+        cup_sim: fluid.PBFFluid, settled_state) -> None:
+    """With ``sleep_after`` the solver holds a settled liquid once the cup has stood still that
+    long, and integrates again as soon as the cup moves (a slow creep included)."""
+    cup_sim.load_state_dict(settled_state)
+    try:
+        cup_sim.sleep_after = 0.05
+        for _ in range(5):  # 0.05 s of stillness: still integrating
+            cup_sim.step(pose(), DT)
+            assert cup_sim.last_num_substeps > 0
+        cup_sim.step(pose(), DT)
+        assert cup_sim.last_num_substeps == 0
+        held = cup_sim.positions().copy()
+        for _ in range(10):
+            cup_sim.step(pose(), DT)
+        np.testing.assert_array_equal(cup_sim.positions(), held)
+        # The sleep survives a state round trip (replays reproduce it).
+        cup_sim.load_state_dict(cup_sim.state_dict())
+        cup_sim.step(pose(), DT)
+        assert cup_sim.last_num_substeps == 0
+        # 0.05 mm per step is below the stillness threshold per step, not in total.
+        creep = [pose(5e-5 * k) for k in range(1, 4)]
+        substeps = []
+        for crept in creep:
+            cup_sim.step(crept, DT)
+            substeps.append(cup_sim.last_num_substeps)
+        assert substeps[0] == 0 and substeps[-1] > 0
+        assert np.abs(cup_sim.positions() - held).max() > 0
+    finally:
+        cup_sim.sleep_after = None
+    with pytest.raises(ValueError, match="sleep_after"):
+        fluid.PBFFluid(fluid.CupCavity.cylinder(radius=0.03, height=0.08), sleep_after=-1.0)

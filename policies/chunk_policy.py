@@ -52,6 +52,8 @@ class ChunkPolicy(Policy):
         self.seed = seed
         cfg = model.obs_cfg
         self.images = {cam: ObservationHistory(cfg.n_obs_steps) for cam in cfg.cameras}
+        # Without cameras the policy reads proprioception only: no rendering needed.
+        self.obs_mode = "rgbd" if cfg.cameras else "state_dict"
         self.proprio = ObservationHistory(cfg.proprio_history)
         self.ensembler = TemporalEnsembler(execution.ensemble_coefficient, execution.ensemble)
         self.executor = AsyncChunkExecutor(self._infer, self.ensembler, execution.control_dt,
@@ -73,9 +75,10 @@ class ChunkPolicy(Policy):
         self.generator = torch.Generator().manual_seed(self.seed + int(base._episode_seed[0]))
 
     def _observe(self, obs: dict, step: int) -> dict[str, torch.Tensor]:
-        if not isinstance(obs, dict) or "sensor_data" not in obs:
-            raise ValueError(f"{self.name} needs image observations: run the env with "
-                             f"obs_mode='{self.obs_mode}' (scripts/eval.py --obs-mode rgbd)")
+        if not isinstance(obs, dict) or (self.images and "sensor_data" not in obs):
+            raise ValueError(f"{self.name} needs {self.obs_mode} observations: run the env "
+                             f"with obs_mode='{self.obs_mode}' (scripts/eval.py --obs-mode "
+                             f"{self.obs_mode})")
         cfg = self.model.obs_cfg
         for cam, history in self.images.items():
             data = obs["sensor_data"][cam]

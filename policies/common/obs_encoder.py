@@ -42,8 +42,10 @@ class ObsConfig:
             raise ValueError(f"goal_source {self.goal_source!r} invalid; valid: "
                              f"{list(GOAL_SOURCES)}")
         unknown = [c for c in self.cameras if c not in CAMERAS]
-        if unknown or not self.cameras:
-            raise ValueError(f"cameras {list(self.cameras)} invalid; valid: {list(CAMERAS)}")
+        if unknown:
+            # No cameras is valid: proprioception and the goal alone.
+            raise ValueError(f"cameras {list(self.cameras)} invalid; valid: a subset of "
+                             f"{list(CAMERAS)}")
         for name in ("image_size", "n_obs_steps", "proprio_history", "vision_width",
                      "instruction_dim"):
             if getattr(self, name) < 1:

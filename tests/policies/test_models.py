@@ -88,6 +88,25 @@ def test_policy_shapes_end_to_end(kind):
         assert all(p.grad is None for p in model.vae.parameters()), "the VAE stays frozen"
 
 
+def test_a_camera_free_policy_conditions_on_proprioception_and_goal_only():
+    from dataclasses import replace
+
+    cfg = ldp_config()
+    model = fitted(LatentDiffusionPolicy(replace(cfg, obs=replace(cfg.obs, cameras=())),
+                                         vae_config()))
+    assert not list(model.obs_encoder.vision)
+    batch = fake_batch(model)
+    assert not any(k.startswith("image.") for k in batch)
+    assert math.isfinite(model.compute_loss(batch)["loss"].item())
+    g = torch.Generator().manual_seed(3)
+    chunk = model.eval().predict_chunk(batch, generator=g)
+    assert chunk.shape == (3, 32, 10)
+    # The goal reaches the output: another goal, the same noise, another chunk.
+    other = {**batch, "goal": batch["goal"] + 1.0}
+    moved = model.predict_chunk(other, generator=torch.Generator().manual_seed(3))
+    assert (moved - chunk).abs().max() > 1e-4
+
+
 @pytest.mark.parametrize("kind", ["ldp", "dp"])
 def test_checkpoint_round_trip_gives_identical_actions(kind, tmp_path):
     if kind == "ldp":

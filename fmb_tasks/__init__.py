@@ -5,10 +5,8 @@
     env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode="rgbd")
 """
 
-from fmb_tasks.envs.cup_transport import CupTransportEnv
+from fmb_tasks.envs.cup_transport import ENV_ID, CupTransportEnv
 from fmb_tasks.splits import EVAL_SPLITS, NUM_EVAL_CONFIGS, SPLITS, episode_config
-
-ENV_ID = "FMB-CupTransport-v1"
 
 __all__ = ["CupTransportEnv", "ENV_ID", "EVAL_SPLITS", "NUM_EVAL_CONFIGS", "SPLITS",
            "episode_config"]

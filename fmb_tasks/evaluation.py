@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import multiprocessing as mp
 import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -20,9 +19,10 @@ from typing import Any
 
 import numpy as np
 
+from fmb_tasks import ENV_ID
+from fmb_tasks.jobs import JsonlLog, run_jobs
 from fmb_tasks.splits import EVAL_SPLITS, check_split, num_configs
 
-ENV_ID = "FMB-CupTransport-v1"
 METRIC_KEYS = ("orientation_error", "max_tilt_deg", "trajectory_smoothness")
 
 
@@ -225,22 +225,8 @@ def markdown_table(method: str, aggregates: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _load_done(path: Path) -> dict[tuple[str, int, int], EpisodeOutcome]:
-    done = {}
-    if path.exists():
-        lines = path.read_text().splitlines()
-        for number, line in enumerate(lines):
-            if not line.strip():
-                continue
-            try:
-                outcome = EpisodeOutcome(**json.loads(line))
-            except json.JSONDecodeError:
-                if number != len(lines) - 1:
-                    raise
-                # A run killed mid-write: drop the torn line, that trial runs again.
-                path.write_text("".join(f"{kept}\n" for kept in lines[:-1]))
-            done[outcome.key] = outcome
-    return done
+def _outcome_key(record: dict[str, Any]) -> tuple[str, int, int]:
+    return (record["split"], record["seed"], record["config_index"])
 
 
 def evaluate(settings: EvalSettings, out: Path, num_workers: int = 1,
@@ -257,8 +243,8 @@ def evaluate(settings: EvalSettings, out: Path, num_workers: int = 1,
             raise ValueError(f"{out} holds a run with other settings ({previous}); "
                              "use another --out directory")
     settings_file.write_text(json.dumps(asdict(settings), indent=2))
-    log = out / "episodes.jsonl"
-    done = _load_done(log)
+    log = JsonlLog(out / "episodes.jsonl", key=_outcome_key)
+    done = {key: EpisodeOutcome(**record) for key, record in log.load().items()}
     jobs = []
     for split in settings.splits:
         for seed in settings.seeds:
@@ -269,23 +255,14 @@ def evaluate(settings: EvalSettings, out: Path, num_workers: int = 1,
                          and index < videos_per_split else None)
                 jobs.append(_Job(settings, split, seed, index, video))
     if jobs:
-        with log.open("a") as sink, tqdm(total=len(jobs), desc=f"eval {settings.policy}",
-                                         unit="trial") as bar:
-            if num_workers > 1:
-                # Spawned workers: the CPU simulator allows one env per process.
-                with mp.get_context("spawn").Pool(num_workers) as pool:
-                    for outcome in pool.imap_unordered(run_trial, jobs):
-                        sink.write(json.dumps(asdict(outcome)) + "\n")
-                        sink.flush()
-                        done[outcome.key] = outcome
-                        bar.update()
-            else:
-                for job in jobs:
-                    outcome = run_trial(job)
-                    sink.write(json.dumps(asdict(outcome)) + "\n")
-                    sink.flush()
-                    done[outcome.key] = outcome
-                    bar.update()
+        with tqdm(total=len(jobs), desc=f"eval {settings.policy}", unit="trial") as bar:
+            def record(_job: _Job, outcome: EpisodeOutcome) -> None:
+                log.append(asdict(outcome))
+                done[outcome.key] = outcome
+                bar.update()
+
+            # Spawned workers: the CPU simulator allows one env per process.
+            run_jobs(jobs, run_trial, num_workers, record)
     wanted = [done[(s, seed, i)] for s in settings.splits for seed in settings.seeds
               for i in range(settings.num_configs)]
     aggregates = aggregate(wanted)

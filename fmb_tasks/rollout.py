@@ -12,11 +12,9 @@ import numpy as np
 import torch
 
 import fmb_tasks  # noqa: F401  (registers the env)
-from fmb_tasks import metrics
+from fmb_tasks import ENV_ID, metrics
 from fmb_tasks.splits import check_split
 from policies.scripted import ScriptedTransportPolicy
-
-ENV_ID = "FMB-CupTransport-v1"
 
 
 @dataclass(frozen=True)

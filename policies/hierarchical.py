@@ -29,7 +29,7 @@ import torch
 
 from policies.base import Policy
 from policies.chunk_policy import ChunkPolicy, load_chunk_policy
-from policies.common.checkpoint import checkpoint_type
+from policies.common.checkpoint import checkpoint_type, load_file
 from policies.common.config import check_execution_overrides
 
 SPEC_TYPE = "hierarchical"
@@ -137,7 +137,7 @@ def _check_parts(keyframe: Path, low_level: Path) -> None:
     if kind not in LOW_LEVEL_TYPES:
         raise ValueError(f"low_level checkpoint {low_level} holds policy type {kind!r}; valid "
                          f"low levels: {list(LOW_LEVEL_TYPES)}")
-    config = torch.load(low_level, map_location="cpu", weights_only=False, mmap=True)["config"]
+    config = load_file(low_level, mmap=True)["config"]
     source = _low_level_goal_source(config)
     if source != "keyframe":
         raise ValueError(f"low_level checkpoint {low_level} is conditioned on {source!r} "

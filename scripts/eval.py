@@ -12,8 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import tyro
-
+from fmb_tasks import cli
 from fmb_tasks.evaluation import EvalSettings, evaluate, markdown_table
 from fmb_tasks.splits import EVAL_SPLITS
 
@@ -68,4 +67,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    cli.run(main, Args)

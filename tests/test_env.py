@@ -11,11 +11,9 @@ from mani_skill.utils.structs.pose import Pose
 from transforms3d.euler import euler2quat
 
 import fmb_tasks  # noqa: F401
-from fmb_tasks import metrics
+from fmb_tasks import ENV_ID, metrics
 from fmb_tasks.envs.cup_transport import CupTransportEnv
 from fmb_tasks.splits import CUP_FAMILIES, SPLITS, episode_config
-
-ENV_ID = "FMB-CupTransport-v1"
 
 
 @pytest.fixture(scope="module")

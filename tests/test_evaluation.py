@@ -148,3 +148,36 @@ def test_make_table_cli_rejects_missing_files(tmp_path):
     out = subprocess.run([sys.executable, "scripts/make_table.py", str(tmp_path / "x.json")],
                          capture_output=True, text=True)
     assert out.returncode != 0 and "no such results file" in out.stderr
+
+
+class _WritesAFileWhenUnpickled:
+    def __init__(self, target: str) -> None:
+        self.target = target
+
+    def __reduce__(self):
+        return (open, (self.target, "w"))
+
+
+def test_eval_refuses_a_checkpoint_that_would_run_code(tmp_path):
+    import torch
+
+    target = tmp_path / "pwned.txt"
+    evil = tmp_path / "evil.pt"
+    torch.save({"policy_type": "ldp", "payload": _WritesAFileWhenUnpickled(str(target))}, evil)
+    out = subprocess.run([sys.executable, "scripts/eval.py", "--policy", str(evil),
+                          "--num-configs", "1", "--seeds", "0", "--out", str(tmp_path / "e")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert not target.exists()
+    assert "Traceback" not in out.stderr
+    error = out.stderr.strip().splitlines()[-1]
+    assert str(evil) in error and "could run code" in error
+
+    truncated = tmp_path / "truncated.pt"
+    torch.save({"policy_type": "ldp", "model": {"w": torch.zeros(1000)}}, truncated)
+    truncated.write_bytes(truncated.read_bytes()[:300])
+    out = subprocess.run([sys.executable, "scripts/eval.py", "--policy", str(truncated),
+                          "--num-configs", "1", "--seeds", "0", "--out", str(tmp_path / "t")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert "corrupt or truncated" in out.stderr and str(truncated) in out.stderr

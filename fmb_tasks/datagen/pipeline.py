@@ -30,7 +30,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from fmb_tasks import data_home
+from fmb_tasks import ENV_ID, data_home
 from fmb_tasks.datagen.grasps import (
     SamplerSettings,
     estimate_normals,
@@ -54,7 +54,6 @@ from fmb_tasks.datagen.stage_clock import StageClock
 from fmb_tasks.jobs import JsonlLog, run_jobs
 from fmb_tasks.splits import SPLITS, check_split, num_configs
 
-ENV_ID = "FMB-CupTransport-v1"
 CONTROL_MODE = "pd_joint_pos"
 STAGES = ("proposal", "judge", "planning", "tilt_screen", "fluid_screen", "task")
 # Free space a run asks for before it starts, per demo still to write (rgbd at 128 is the

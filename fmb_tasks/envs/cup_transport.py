@@ -37,7 +37,10 @@ CUP_REST_SPEED = 0.05  # m/s; a cup moving faster is not "resting" on the platfo
 _ACC_SIZE = 16
 
 
-@register_env("FMB-CupTransport-v1", max_episode_steps=300)
+ENV_ID = "FMB-CupTransport-v1"
+
+
+@register_env(ENV_ID, max_episode_steps=300)
 class CupTransportEnv(BaseEnv):
     """**Task Description:**
     Grasp a cup filled with liquid, carry it to a raised platform and put it down upright
@@ -557,4 +560,4 @@ class CupTransportEnv(BaseEnv):
                 target[idx] = value.reshape(target[idx].shape)
 
 
-__all__ = ["CupTransportEnv"]
+__all__ = ["CupTransportEnv", "ENV_ID"]

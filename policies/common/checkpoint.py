@@ -1,9 +1,15 @@
 """Checkpoints: one file per model with ``policy_type``, its config (and the VAE's for an LDP),
 the weights (EMA weights as ``ema`` when trained with EMA; those are used for inference),
-the normalizers (buffers of the model) and the optimizer state for resuming."""
+the normalizers (buffers of the model) and the optimizer state for resuming.
+
+Files hold tensors and plain containers only and are read with ``torch.load(weights_only=
+True)`` (``load_file``): a checkpoint that someone shares cannot run code on the machine that
+loads it, and a truncated or corrupt file is one clear error naming it."""
 
 from __future__ import annotations
 
+import pickle
+import zipfile
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -24,21 +30,34 @@ def save_checkpoint(path: Path, model: nn.Module, policy_type: str, config: dict
     tmp.replace(path)  # never leave a torn checkpoint behind
 
 
+def load_file(path: Path, mmap: bool = False) -> Any:
+    """``torch.load`` that unpickles tensors and plain containers only (never code)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
+    except pickle.UnpicklingError as error:
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise ValueError(f"checkpoint {path} holds objects other than tensors and plain "
+                         f"containers, which could run code when loaded; refusing it "
+                         f"({reason[:160]})") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError) as error:
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise ValueError(f"checkpoint {path} is corrupt or truncated ({reason[:160]}); "
+                         f"retrain or copy it again") from None
+
+
 def checkpoint_type(path: Path) -> str | None:
     """The ``policy_type`` a file declares (None if it declares none), read cheaply: the
     tensors are memory-mapped, not loaded, so callers can dispatch before the real load."""
-    try:
-        ckpt = torch.load(Path(path), map_location="cpu", weights_only=False, mmap=True)
-    except RuntimeError:  # not torch's zip format (e.g. a legacy pickle): load it fully
-        ckpt = torch.load(Path(path), map_location="cpu", weights_only=False)
+    ckpt = load_file(Path(path), mmap=True)
     return ckpt.get("policy_type") if isinstance(ckpt, dict) else None
 
 
 def read_checkpoint(path: Path) -> dict[str, Any]:
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    ckpt = load_file(path)
     if not isinstance(ckpt, dict) or ckpt.get("policy_type") not in POLICY_TYPES:
         kind = ckpt.get("policy_type") if isinstance(ckpt, dict) else type(ckpt).__name__
         raise ValueError(f"checkpoint {path} holds policy type {kind!r}; valid: "

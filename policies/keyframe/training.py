@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from policies.common.checkpoint import load_file
 from policies.keyframe.configuration_keyframe import KeyframeConfig
 from policies.keyframe.dataset import KeyframeSample, collate
 from policies.keyframe.modeling_keyframe import KeyframePolicy
@@ -65,7 +66,7 @@ def save_checkpoint(path: str | Path, model: KeyframePolicy,
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"
                     ) -> tuple[KeyframePolicy, dict[str, Any]]:
-    checkpoint = torch.load(Path(path), map_location=device, weights_only=False)
+    checkpoint = load_file(Path(path))
     kind = checkpoint.get("policy_type") if isinstance(checkpoint, dict) else None
     if kind != POLICY_TYPE:
         raise ValueError(f"{path} holds policy type {kind!r}, not {POLICY_TYPE!r}")
@@ -147,7 +148,7 @@ def train(config: KeyframeConfig, samples: Sequence[KeyframeSample], epochs: int
     optimizer, scheduler = make_optimizer(model, steps_per_epoch * epochs)
     start_epoch = 0
     if resume is not None:
-        checkpoint = torch.load(Path(resume), map_location=device, weights_only=False)
+        checkpoint = load_file(Path(resume))
         if KeyframeConfig.from_dict(checkpoint["config"]) != config:
             raise ValueError(f"{resume} was trained with config {checkpoint['config']['name']!r}"
                              f" with other values; resume needs the same config")
@@ -190,7 +191,7 @@ def train(config: KeyframeConfig, samples: Sequence[KeyframeSample], epochs: int
         bar.close()
     metrics = evaluate(model, eval_samples) if eval_samples else {}
     if checkpoint_path is not None and metrics:
-        checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
+        checkpoint = load_file(checkpoint_path)
         checkpoint["metrics"] = metrics
         torch.save(checkpoint, checkpoint_path)
     return TrainResult(model, losses, checkpoint_path, metrics)

@@ -15,10 +15,11 @@ Args = TypeVar("Args")
 USER_ERRORS = (ValueError, OSError, KeyError)
 
 
-def run(main: Callable[[Args], None], args_type: type[Args]) -> None:
-    """``main(tyro.cli(args_type))`` with user errors reported as one line."""
+def run(main: Callable[[Args], None], args_type: type[Args] | Callable[[], Args]) -> None:
+    """``main(tyro.cli(args_type))`` with user errors reported as one line; ``args_type`` may
+    also be a function that parses the command line itself (e.g. a preset chooser)."""
     prog = Path(sys.argv[0]).name
-    args = tyro.cli(args_type)
+    args = tyro.cli(args_type) if isinstance(args_type, type) else args_type()
     try:
         main(args)
     except USER_ERRORS as error:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-import shutil
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from fmb_tasks import ENV_ID
+from fmb_tasks.episode import recorded, run_episode
 from fmb_tasks.jobs import JsonlLog, run_jobs
 from fmb_tasks.splits import EVAL_SPLITS, check_split, num_configs
 
@@ -86,11 +87,11 @@ class _Job:
     split: str
     seed: int
     config_index: int
+    make_policy: Callable[..., Any]
     video_dir: str | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
-_WORKER_ENV: dict[str, Any] = {}
+_WORKER_ENV: dict[str, Any] = {}  # this process's env, kept between trials
 
 
 def _worker_env(kwargs: dict[str, Any]) -> Any:
@@ -107,72 +108,40 @@ def _worker_env(kwargs: dict[str, Any]) -> Any:
 
 
 def run_trial(job: _Job) -> EpisodeOutcome:
-    """One trial in a fresh env (CPU backend: one env per process)."""
+    """One trial (CPU backend: one env per process, kept between trials without video)."""
     import gymnasium as gym
-    import torch
-
-    import fmb_tasks  # noqa: F401
-    from fmb_tasks import metrics
-    from policies.base import make_policy
 
     settings = job.settings
-    policy = make_policy(settings.policy, **settings.policy_options)
+    policy = job.make_policy(settings.policy, **settings.policy_options)
     name = f"{job.split}_cfg{job.config_index:02d}_seed{job.seed}"
     kwargs = dict(split=job.split, obs_mode=settings.obs_mode, control_mode=policy.control_mode,
                   sim_backend=settings.sim_backend,
                   fluid=settings.fluid, max_episode_steps=settings.max_steps,
                   reconfiguration_freq=settings.reconfiguration_freq)
+    reset_kwargs = dict(seed=job.seed, options={"config_index": job.config_index})
+    # With ignore_terminations (the default) an episode always runs max_steps and success is
+    # judged at its end, as ManiSkill's evaluation does.
+    episode = dict(max_steps=settings.max_steps, reset_kwargs=reset_kwargs,
+                   stop_on_termination=not settings.ignore_terminations)
+    video = None
     if job.video_dir:
-        from mani_skill.utils.wrappers.record import RecordEpisode
-
-        # A private folder per trial: RecordEpisode numbers videos from 0 in its folder, and
-        # parallel workers recording into one folder would overwrite each other.
-        env = RecordEpisode(gym.make(ENV_ID, render_mode="rgb_array", **kwargs),
-                            output_dir=str(Path(job.video_dir) / f".{name}"),
-                            save_trajectory=False, save_video=True, video_fps=20,
-                            max_steps_per_video=settings.max_steps)
+        env = gym.make(ENV_ID, render_mode="rgb_array", **kwargs)
+        with recorded(env, Path(job.video_dir), name, trajectory=False, video=True,
+                      max_steps=settings.max_steps) as wrapped:
+            run = run_episode(wrapped, policy, **episode)
+            config = wrapped.unwrapped.episode_configs[0]
+        target = Path(job.video_dir) / f"{name}.mp4"
+        video = str(target) if target.exists() else None
     else:
         env = _worker_env(kwargs)
-    try:
-        obs, info = env.reset(seed=job.seed, options={"config_index": job.config_index})
-        policy.reset(env)
-        dt = env.unwrapped.control_dt
-        tilts, tcps, step, finished = [], [], 0, False
-        while not finished:
-            action = policy.act(obs, step)
-            chunk = action if action.ndim == 3 else action[:, None]
-            for k in range(chunk.shape[1]):
-                obs, _, terminated, _, info = env.step(chunk[:, k])
-                tilts.append(float(info["tilt_rad"].reshape(-1)[0]))
-                tcps.append(info["tcp_pos"][0].cpu().numpy())
-                step += 1
-                # With ignore_terminations (the default) an episode always runs max_steps and
-                # success is judged at its end, as ManiSkill's evaluation does.
-                finished = step >= settings.max_steps or (
-                    not settings.ignore_terminations and bool(torch.as_tensor(terminated).any()))
-                if finished:
-                    break
-        scores = metrics.episode_metrics(np.array(tilts), np.array(tcps), dt)
+        run = run_episode(env, policy, **episode)
         config = env.unwrapped.episode_configs[0]
-        outcome = EpisodeOutcome(
-            split=job.split, seed=job.seed, config_index=job.config_index,
-            success=bool(info["success"].reshape(-1)[0]),
-            spill_fraction=float(info["spill_fraction"].reshape(-1)[0]), steps=step,
-            cup_instance=config.cup_instance,
-            grasped=bool(info["ever_grasped"].reshape(-1)[0]),
-            placed=bool(info["is_placed"].reshape(-1)[0]), **scores)
-    finally:
-        if job.video_dir:
-            env.close()
-    if job.video_dir:
-        private = Path(job.video_dir) / f".{name}"
-        numbered = private / "0.mp4"
-        if numbered.exists():
-            target = Path(job.video_dir) / f"{name}.mp4"
-            numbered.replace(target)
-            outcome.video = str(target)
-        shutil.rmtree(private, ignore_errors=True)
-    return outcome
+    return EpisodeOutcome(
+        split=job.split, seed=job.seed, config_index=job.config_index, success=run.success,
+        spill_fraction=run.spill_fraction, orientation_error=run.orientation_error,
+        max_tilt_deg=run.max_tilt_deg, trajectory_smoothness=run.trajectory_smoothness,
+        steps=run.steps, cup_instance=config.cup_instance, video=video,
+        grasped=run.ever_grasped, placed=run.placed)
 
 
 def aggregate(outcomes: list[EpisodeOutcome]) -> dict[str, Any]:
@@ -229,9 +198,13 @@ def _outcome_key(record: dict[str, Any]) -> tuple[str, int, int]:
     return (record["split"], record["seed"], record["config_index"])
 
 
-def evaluate(settings: EvalSettings, out: Path, num_workers: int = 1,
-             videos_per_split: int = 2) -> dict[str, Any]:
-    """Run (or resume) the evaluation and write results.json, table.md and episodes.csv."""
+def evaluate(settings: EvalSettings, out: Path, make_policy: Callable[..., Any],
+             num_workers: int = 1, videos_per_split: int = 2) -> dict[str, Any]:
+    """Run (or resume) the evaluation and write results.json, table.md and episodes.csv.
+
+    ``make_policy(settings.policy, **settings.policy_options)`` builds the policy in each
+    worker (``policies.registry.make_policy``); it must be a module-level function, so that
+    spawned workers can import it."""
     from tqdm import tqdm
 
     settings.validate()
@@ -253,7 +226,7 @@ def evaluate(settings: EvalSettings, out: Path, num_workers: int = 1,
                     continue
                 video = (str(out / "videos" / split) if seed == settings.seeds[0]
                          and index < videos_per_split else None)
-                jobs.append(_Job(settings, split, seed, index, video))
+                jobs.append(_Job(settings, split, seed, index, make_policy, video))
     if jobs:
         with tqdm(total=len(jobs), desc=f"eval {settings.policy}", unit="trial") as bar:
             def record(_job: _Job, outcome: EpisodeOutcome) -> None:

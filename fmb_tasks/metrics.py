@@ -34,6 +34,18 @@ def _as_1d(values: Any, name: str) -> np.ndarray:
     return array
 
 
+def trapezoid(previous: Any, current: Any, dt: float) -> Any:
+    """The trapezoidal rule over one interval: the increment of OE from one sample to the next.
+    Works on numpy arrays and torch tensors alike (the task accumulates it online)."""
+    return 0.5 * (previous + current) * dt
+
+
+def jerk(p0: Any, p1: Any, p2: Any, p3: Any, dt: float) -> Any:
+    """Third finite difference of four consecutive positions, oldest first (m/s^3); numpy or
+    torch."""
+    return (p3 - 3.0 * p2 + 3.0 * p1 - p0) / dt**3
+
+
 def orientation_error(tilt_rad: Any, dt: float) -> float:
     """Integral of the tilt angle over time (trapezoidal rule), in rad*s.
 
@@ -43,7 +55,7 @@ def orientation_error(tilt_rad: Any, dt: float) -> float:
     dt = _check_dt(dt)
     if tilt.size < 2:
         return 0.0
-    return float(np.sum(0.5 * (tilt[1:] + tilt[:-1])) * dt)
+    return float(np.sum(trapezoid(tilt[:-1], tilt[1:], dt)))
 
 
 def max_tilt_angle(tilt_rad: Any) -> float:
@@ -67,8 +79,8 @@ def trajectory_smoothness(positions: Any, dt: float) -> float:
     if not np.all(np.isfinite(pos)):
         raise ValueError("positions contains NaN or inf")
     dt = _check_dt(dt)
-    jerk = (pos[3:] - 3.0 * pos[2:-1] + 3.0 * pos[1:-2] - pos[:-3]) / dt**3
-    return float(np.mean(np.sum(jerk**2, axis=1)))
+    third = jerk(pos[:-3], pos[1:-2], pos[2:-1], pos[3:], dt)
+    return float(np.mean(np.sum(third**2, axis=1)))
 
 
 def tilt_from_quaternion(quat_wxyz: Any) -> np.ndarray:

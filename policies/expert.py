@@ -44,15 +44,10 @@ def plan_transport(env: Any, grasps_to_plan: int = 4) -> tuple[Any | None, str |
     """The data pipeline's plan for the env's current episode (no screens): the cheapest of up
     to ``grasps_to_plan`` judged grasps, or ``(None, reason)`` when none could be planned.
     Deterministic for a given episode seed."""
-    from fmb_tasks.datagen.grasps import (
-        estimate_normals,
-        sample_antipodal_grasps,
-        select_diverse,
-        voxel_downsample,
-    )
+    from fmb_tasks.datagen.grasp_planning import plan_grasps
     from fmb_tasks.datagen.judges import GeometricJudge
-    from fmb_tasks.datagen.planner import PlanningError, TransportPlanner
-    from fmb_tasks.datagen.scene import capture_object_cloud, scene_geometry
+    from fmb_tasks.datagen.planner import TransportPlanner
+    from fmb_tasks.datagen.scene import scene_geometry
 
     base = env.unwrapped
     if base.num_envs != 1:
@@ -61,25 +56,10 @@ def plan_transport(env: Any, grasps_to_plan: int = 4) -> tuple[Any | None, str |
     if key not in _PLANNERS:
         _PLANNERS.clear()
         _PLANNERS[key] = TransportPlanner(env)
-    planner = _PLANNERS[key]
     rng = np.random.default_rng(int(base._episode_seed[0]))
-    geometry = scene_geometry(env)
-    cloud = capture_object_cloud(env, base.cup)
-    points, views = voxel_downsample(cloud.points, 0.003, cloud.viewpoints)
-    candidates = select_diverse(sample_antipodal_grasps(
-        points, estimate_normals(points, views), rng), rng)
-    judge = GeometricJudge()
-    judged = sorted(((judge.judge(c, geometry, cloud), c) for c in candidates),
-                    key=lambda vc: -vc[0].confidence)
-    start = base.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
-    plans, failure = [], None
-    for verdict, candidate in judged:
-        if not verdict.accept or len(plans) >= grasps_to_plan:
-            continue
-        try:
-            plans.append(planner.plan(candidate, geometry, start, rng))
-        except PlanningError as error:
-            failure = str(error)
-    if not plans:
-        return None, failure or "no judged grasp"
-    return min(plans, key=lambda p: p.cost), None
+    found = plan_grasps(env, scene_geometry(env), _PLANNERS[key], GeometricJudge(), rng,
+                        grasps_to_plan)
+    if not found.plans:
+        planning = [r["reason"] for r in found.rejections if r["stage"] == "planning"]
+        return None, planning[-1] if planning else "no judged grasp"
+    return found.plans[0][0], None

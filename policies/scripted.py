@@ -12,10 +12,13 @@ smoke-test expert. It plans no collision avoidance beyond lifting over the platf
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 from transforms3d.euler import euler2mat, mat2euler
+
+from policies.base import Policy
 
 GRIPPER_OPEN = 1.0  # normalized pd_joint_pos mimic gripper command
 GRIPPER_CLOSED = -1.0
@@ -100,3 +103,21 @@ class ScriptedTransportPolicy:
         position, gripper = self.target_at((step + 1) * self.control_dt)
         action = np.concatenate([position - self.root_p, self.euler_xyz, [gripper]])
         return torch.as_tensor(action, dtype=torch.float32)[None]
+
+
+class ScriptedPolicy(Policy):
+    """The privileged waypoint reference behind the :class:`Policy` interface."""
+
+    control_mode = "pd_ee_pose"
+    name = "scripted"
+
+    def reset(self, env: Any) -> None:
+        self._script = ScriptedTransportPolicy(control_dt=env.unwrapped.control_dt)
+        self._script.reset(env)
+
+    @property
+    def num_steps(self) -> int:
+        return self._script.num_steps
+
+    def act(self, obs: Any, step: int) -> torch.Tensor:
+        return self._script.act(min(step, self._script.num_steps))

@@ -17,8 +17,8 @@ import time
 from dataclasses import dataclass
 
 import torch
-import tyro
 
+from fmb_tasks import cli
 from policies.common.action_repr import matrix_to_rot6d
 from policies.common.dataset import GOAL_DIM, PROPRIO_DIM
 from policies.dp.configuration_dp import DP_PRESETS
@@ -108,4 +108,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    cli.run(main, Args)

@@ -15,6 +15,7 @@ from typing import Any
 from fmb_tasks import cli
 from fmb_tasks.evaluation import EvalSettings, evaluate, markdown_table
 from fmb_tasks.splits import EVAL_SPLITS
+from policies.registry import make_policy
 
 
 @dataclass
@@ -60,7 +61,7 @@ def main(args: Args) -> None:
                             seeds=tuple(args.seeds), obs_mode=args.obs_mode,
                             max_steps=args.max_steps, fluid=args.fluid,
                             policy_options=parse_options(args.policy_option))
-    results = evaluate(settings, args.out, num_workers=args.num_workers,
+    results = evaluate(settings, args.out, make_policy, num_workers=args.num_workers,
                        videos_per_split=args.videos_per_split)
     print(markdown_table(args.policy, results["aggregates"]))
     print(f"\nwrote {args.out}/results.json, table.md, episodes.csv and videos/")

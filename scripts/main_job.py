@@ -10,11 +10,12 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import tyro
 from tqdm import tqdm
 
-from fmb_tasks.rollout import markdown_table, run_scripted_episode
+from fmb_tasks import cli
+from fmb_tasks.rollout import markdown_table, record_episode
 from fmb_tasks.splits import EVAL_SPLITS, check_split
+from policies.scripted import ScriptedPolicy
 
 
 @dataclass
@@ -39,9 +40,9 @@ def main(args: Args) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     results = []
     for split in tqdm(args.splits, desc="scripted episodes", unit="split"):
-        results.append(run_scripted_episode(split, args.config_index, args.seed,
-                                            out_dir=args.out / split, obs_mode=args.obs_mode,
-                                            video=args.video))
+        results.append(record_episode(ScriptedPolicy(), split, args.config_index, args.seed,
+                                      out_dir=args.out / split, obs_mode=args.obs_mode,
+                                      video=args.video))
     table = markdown_table(results)
     (args.out / "summary.md").write_text(table + "\n")
     (args.out / "summary.json").write_text(json.dumps([r.to_json() for r in results], indent=2))
@@ -50,4 +51,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    cli.run(main, Args)

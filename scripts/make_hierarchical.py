@@ -13,8 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import tyro
-
+from fmb_tasks import cli
 from policies.hierarchical import read_hierarchical_spec, save_hierarchical_spec
 
 
@@ -41,4 +40,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    cli.run(main, Args)

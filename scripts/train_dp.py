@@ -11,6 +11,7 @@ from pathlib import Path
 
 import tyro
 
+from fmb_tasks import cli
 from policies.common.training import RunConfig, train_policy
 from policies.dp.configuration_dp import DP_PRESETS, DPConfig
 from policies.dp.modeling_dp import DiffusionPolicy
@@ -36,6 +37,6 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    # The first argument names the preset (paper or cpu); options override its fields.
-    main(tyro.extras.overridable_config_cli(
+    # The first argument names the preset; options override its fields.
+    cli.run(main, lambda: tyro.extras.overridable_config_cli(
         {name: (f"the {name} configuration", Args(dp=cfg)) for name, cfg in DP_PRESETS.items()}))

@@ -11,8 +11,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import tyro
-
+from fmb_tasks import cli
 from policies.keyframe.configuration_keyframe import get_config
 from policies.keyframe.dataset import load_samples
 from policies.keyframe.training import format_metrics, split_by_episode, train
@@ -57,4 +56,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    cli.run(main, Args)

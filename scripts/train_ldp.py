@@ -12,6 +12,7 @@ from pathlib import Path
 
 import tyro
 
+from fmb_tasks import cli
 from policies.common.checkpoint import build_model, config_dict, read_checkpoint
 from policies.common.training import RunConfig, train_policy
 from policies.ldp.configuration_ldp import LDP_PRESETS, LDPConfig
@@ -46,6 +47,6 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    # The first argument names the preset (paper or cpu); options override its fields.
-    main(tyro.extras.overridable_config_cli(
+    # The first argument names the preset; options override its fields.
+    cli.run(main, lambda: tyro.extras.overridable_config_cli(
         {name: (f"the {name} configuration", Args(ldp=cfg)) for name, cfg in LDP_PRESETS.items()}))

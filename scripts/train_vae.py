@@ -11,6 +11,7 @@ from pathlib import Path
 
 import tyro
 
+from fmb_tasks import cli
 from policies.common.training import RunConfig, train_vae
 from policies.vae.configuration_vae import VAE_PRESETS, VAEConfig
 
@@ -35,6 +36,6 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    # The first argument names the preset (paper or cpu); options override its fields.
-    main(tyro.extras.overridable_config_cli(
+    # The first argument names the preset; options override its fields.
+    cli.run(main, lambda: tyro.extras.overridable_config_cli(
         {name: (f"the {name} configuration", Args(vae=cfg)) for name, cfg in VAE_PRESETS.items()}))

@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from fmb_tasks.evaluation import EpisodeOutcome, EvalSettings, aggregate, evaluate, merge_tables
-from policies.base import make_policy
+from policies.registry import make_policy
 
 
 def _outcome(split, seed, index, success, oe=0.0, mta=0.0, ts=0.0):
@@ -112,7 +112,7 @@ def test_bad_settings_raise():
 def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
     # Rigid task (fluid off) to keep the suite fast; the liquid has its own tests.
     settings = EvalSettings(policy="scripted", num_configs=1, seeds=(0,), fluid=False)
-    first = evaluate(settings, tmp_path / "a", videos_per_split=0, num_workers=2)
+    first = evaluate(settings, tmp_path / "a", make_policy, videos_per_split=0, num_workers=2)
     assert set(first["aggregates"]) == {"in_domain", "ood_object", "ood_scene",
                                         "ood_object_scene"}
     for data in first["aggregates"].values():
@@ -125,7 +125,8 @@ def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
 
     # Same trial twice on the CPU backend: identical metrics.
     again = evaluate(EvalSettings(policy="scripted", splits=("in_domain",), num_configs=1,
-                                  seeds=(0,), fluid=False), tmp_path / "b", videos_per_split=0)
+                                  seeds=(0,), fluid=False), tmp_path / "b", make_policy,
+                     videos_per_split=0)
     assert again["episodes"][0] == episodes[0]
 
     # Resume: a finished run recomputes nothing and gives the same results; a torn last line
@@ -133,12 +134,12 @@ def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
     log = tmp_path / "a" / "episodes.jsonl"
     lines_before = log.read_text().count("\n")
     log.write_text(log.read_text() + '{"split": "in_dom')
-    resumed = evaluate(settings, tmp_path / "a", videos_per_split=0)
+    resumed = evaluate(settings, tmp_path / "a", make_policy, videos_per_split=0)
     assert log.read_text().count("\n") == lines_before
     assert json.dumps(resumed["aggregates"]) == json.dumps(first["aggregates"])
     with pytest.raises(ValueError, match="other settings"):
         evaluate(EvalSettings(policy="random", num_configs=1, seeds=(0,), fluid=False),
-                 tmp_path / "a")
+                 tmp_path / "a", make_policy)
 
     table = merge_tables([tmp_path / "a" / "results.json", tmp_path / "b" / "results.json"])
     assert table.count("| scripted |") == 5 and "**ood_scene**" in table

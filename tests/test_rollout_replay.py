@@ -9,11 +9,12 @@ import sys
 import h5py
 import numpy as np
 
-from fmb_tasks.rollout import run_scripted_episode
+from fmb_tasks.rollout import record_episode
+from policies.scripted import ScriptedPolicy
 
 
 def test_scripted_episode_records_and_replays_from_env_states(tmp_path):
-    result = run_scripted_episode("in_domain", config_index=0, seed=0, out_dir=tmp_path,
+    result = record_episode(ScriptedPolicy(), "in_domain", config_index=0, seed=0, out_dir=tmp_path,
                                   obs_mode="state", video=False,
                                   env_kwargs={"fluid": False})
     # The scripted reference solves this config; its scores are finite and plausible.

@@ -31,15 +31,9 @@ import gymnasium as gym
 import numpy as np
 
 from fmb_tasks import ENV_ID, data_home
-from fmb_tasks.datagen.grasps import (
-    SamplerSettings,
-    estimate_normals,
-    sample_antipodal_grasps,
-    select_diverse,
-    voxel_downsample,
-)
+from fmb_tasks.datagen.grasp_planning import plan_grasps
 from fmb_tasks.datagen.judges import JUDGES, make_judge
-from fmb_tasks.datagen.planner import PlanningError, TransportPlanner
+from fmb_tasks.datagen.planner import TransportPlanner
 from fmb_tasks.datagen.recording import (
     ExecutionRecord,
     check_obs_mode,
@@ -48,7 +42,7 @@ from fmb_tasks.datagen.recording import (
     render_observations,
     write_trajectory,
 )
-from fmb_tasks.datagen.scene import capture_object_cloud, scene_geometry
+from fmb_tasks.datagen.scene import scene_geometry
 from fmb_tasks.datagen.screening import ScreenSettings, execute_plan
 from fmb_tasks.datagen.stage_clock import StageClock
 from fmb_tasks.jobs import JsonlLog, run_jobs
@@ -154,15 +148,6 @@ class DemoGenerator:
     def close(self) -> None:
         self.env.close()
 
-    def _propose(self, rng: np.random.Generator):
-        with self.clock("cloud_capture"):
-            cloud = capture_object_cloud(self.env, self.env.unwrapped.cup)
-        with self.clock("proposals"):
-            points, views = voxel_downsample(cloud.points, 0.003, cloud.viewpoints)
-            normals = estimate_normals(points, views)
-            candidates = sample_antipodal_grasps(points, normals, rng, SamplerSettings())
-            return cloud, select_diverse(candidates, rng)
-
     def generate(self, index: int) -> EpisodeLog:
         start_time = time.time()
         self.clock.take()
@@ -173,49 +158,22 @@ class DemoGenerator:
         reset_kwargs = dict(seed=seed, options={"config_index": config_index})
         with self.clock("reset"), observations_off(self.env):
             self.env.reset(**reset_kwargs)
-        base = self.env.unwrapped
         geometry = scene_geometry(self.env)
-        start_qpos = base.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
-        cloud, candidates = self._propose(rng)
-        log.counts["proposals"] = len(candidates)
-        if not candidates:
-            return self._finish(log, "proposal", "no antipodal grasp found", start_time)
-
-        with self.clock("judging"):
-            verdicts = [(self.judge.judge(c, geometry, cloud), c) for c in candidates]
-        for verdict, _ in verdicts:
-            if not verdict.accept:
-                log.rejections.append(dict(stage="judge", reason=verdict.reason))
-        judged = sorted([(v, c) for v, c in verdicts if v.accept], key=lambda vc: -vc[0].confidence)
-        log.counts["judge_accepted"] = len(judged)
-        if not judged:
-            return self._finish(log, "judge", "the judge rejected every grasp", start_time)
-
-        plans = []
-        for verdict, candidate in judged:
-            if len(plans) >= self.settings.grasps_to_plan:
-                break
-            log.counts["plans_tried"] += 1
-            try:
-                with self.clock("planning"):
-                    plan = self.planner.plan(candidate, geometry, start_qpos, rng)
-                plans.append((plan, verdict))
-            except PlanningError as error:
-                log.rejections.append(dict(stage="planning", reason=str(error)))
-        log.counts["plans_found"] = len(plans)
-        if not plans:
-            return self._finish(log, "planning", "no feasible plan for any judged grasp",
-                                start_time)
-        plans.sort(key=lambda pv: pv[0].cost)
+        found = plan_grasps(self.env, geometry, self.planner, self.judge, rng,
+                            self.settings.grasps_to_plan, self.clock)
+        log.counts.update(found.counts)
+        log.rejections += found.rejections
+        if found.ended_at is not None:
+            return self._finish(log, found.ended_at, found.reason, start_time)
+        plans = found.plans
 
         for plan, verdict in plans[: self.settings.max_executions]:
             log.counts["executions"] += 1
             with self.clock("screening"), observations_off(self.env):
-                self.env.reset(**reset_kwargs)
-                record = ExecutionRecord(self.env, self.settings.fluid_state_every)
                 frames: list[np.ndarray] | None = [] if self.settings.save_video else None
-                execution = execute_plan(self.env, plan, self.screen, geometry.rim_height,
-                                         record=record, frames=frames)
+                execution, record = execute_plan(
+                    self.env, plan, self.screen, geometry.rim_height, reset_kwargs,
+                    record_every_fluid=self.settings.fluid_state_every, frames=frames)
             if not execution.accepted:
                 log.rejections.append(dict(stage=execution.stage, reason=execution.reason))
                 continue

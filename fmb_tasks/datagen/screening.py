@@ -19,6 +19,7 @@ from transforms3d.quaternions import quat2mat
 
 from fmb_tasks.datagen.planner import Plan
 from fmb_tasks.datagen.recording import ExecutionRecord
+from fmb_tasks.episode import run_episode
 
 SETTLE_STEPS = 10  # control steps holding the last target, so the robot comes to rest
 
@@ -69,18 +70,33 @@ def _surface_level(env) -> float | None:
     return float(np.percentile(local[:, 2], 98))
 
 
+class PlanPlayer:
+    """A plan's pd_joint_pos actions as a policy for ``run_episode``."""
+
+    def __init__(self, actions: np.ndarray) -> None:
+        self.actions = torch.as_tensor(actions)
+
+    def reset(self, env) -> None:
+        pass
+
+    def act(self, obs, step: int) -> torch.Tensor:
+        return self.actions[min(step, len(self.actions) - 1)][None]
+
+
 def execute_plan(env, plan: Plan, settings: ScreenSettings, rim_height: float,
-                 record: ExecutionRecord | None = None,
-                 frames: list[np.ndarray] | None = None) -> Execution:
-    """Run ``plan``'s pd_joint_pos actions from the current (just reset) state; ``rim_height``
-    is the rim's height in the cup frame (m). ``record`` collects every step's state and
-    result; ``frames``, when given, receives a rendered video frame per step."""
+                 reset_kwargs: dict, record_every_fluid: int | None = None,
+                 frames: list[np.ndarray] | None = None) -> tuple[Execution,
+                                                                  ExecutionRecord | None]:
+    """Reset with ``reset_kwargs`` and run ``plan``'s pd_joint_pos actions; ``rim_height`` is
+    the rim's height in the cup frame (m). With ``record_every_fluid`` an
+    :class:`ExecutionRecord` keeps every step's state (the liquid every that many steps);
+    ``frames``, when given, receives a rendered video frame per step."""
     actions = plan.actions()
     actions = np.concatenate([actions, np.repeat(actions[-1:], SETTLE_STEPS, axis=0)])
     untouched = range(min(5, plan.step_of("approach")), plan.step_of("approach"))
-    max_tilt, info = 0.0, {}
     levels: list[float] = []
     tcp_poses: list[list[float]] = []
+    records: list[ExecutionRecord] = []
 
     def slosh_ratio() -> float:
         rest = [levels[k] for k in untouched if k < len(levels) and np.isfinite(levels[k])]
@@ -90,37 +106,42 @@ def execute_plan(env, plan: Plan, settings: ScreenSettings, rim_height: float,
         rest_level = float(np.median(rest))
         return max(0.0, max(later) - rest_level) / max(rim_height - rest_level, 1e-3)
 
-    for step, action in enumerate(actions):
-        action = torch.as_tensor(action)[None]
-        _, reward, terminated, truncated, info = env.step(action)
-        if record is not None:
-            record.add(action, reward, terminated, truncated, info)
+    def start(obs, info) -> None:
+        if record_every_fluid is not None:
+            records.append(ExecutionRecord(env, record_every_fluid))
+
+    def screen(step, action, obs, reward, terminated, truncated, info) -> str | None:
+        if records:
+            records[0].add(action, reward, terminated, truncated, info)
         if frames is not None:
             frames.append(np.asarray(env.render()[0].cpu().numpy(), dtype=np.uint8))
         tcp_poses.append(env.unwrapped.agent.tcp.pose.raw_pose[0].cpu().tolist())
-        tilt = _first(info["tilt_deg"])
-        max_tilt = max(max_tilt, tilt)
         level = _surface_level(env)
         levels.append(np.nan if level is None else level)
+        tilt = _first(info["tilt_deg"])
         if settings.enabled and tilt > settings.max_tilt_deg:
-            return Execution(False, "tilt_screen", f"cup tilted {tilt:.1f} deg at step {step} "
-                             f"(limit {settings.max_tilt_deg:.0f})", step + 1, False, max_tilt,
-                             _first(info["spill_fraction"]), slosh_ratio(), tcp_poses)
-    spill = _first(info["spill_fraction"])
+            return (f"cup tilted {tilt:.1f} deg at step {step} "
+                    f"(limit {settings.max_tilt_deg:.0f})")
+        return None
+
+    run = run_episode(env, PlanPlayer(actions), len(actions), reset_kwargs, on_reset=start,
+                      on_step=screen)
+    record = records[0] if records else None
+    if run.stopped is not None:
+        return Execution(False, "tilt_screen", run.stopped, run.steps, False, run.max_tilt_deg,
+                         run.spill_fraction, slosh_ratio(), tcp_poses), record
     slosh = slosh_ratio()
-    success = bool(_first(info["success"]))
-    result = Execution(True, "accepted", "passed every screen", len(actions), success, max_tilt,
-                       spill, slosh, tcp_poses)
+    result = Execution(True, "accepted", "passed every screen", run.steps, run.success,
+                       run.max_tilt_deg, run.spill_fraction, slosh, tcp_poses)
     if not settings.enabled:
         result.reason = "screens disabled"
-        return result
-    if spill > settings.max_spill_fraction:
+    elif run.spill_fraction > settings.max_spill_fraction:
         result.accepted, result.stage = False, "fluid_screen"
-        result.reason = f"spilled {100 * spill:.1f}% of the liquid"
+        result.reason = f"spilled {100 * run.spill_fraction:.1f}% of the liquid"
     elif slosh > settings.max_slosh_ratio:
         result.accepted, result.stage = False, "fluid_screen"
         result.reason = f"sloshed to {100 * slosh:.0f}% of the freeboard"
-    elif not success:
+    elif not run.success:
         result.accepted, result.stage = False, "task"
         result.reason = "the task's success check failed (placed, upright, released, static)"
-    return result
+    return result, record

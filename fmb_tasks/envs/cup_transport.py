@@ -16,6 +16,7 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 from transforms3d.euler import euler2quat
 
+from fmb_tasks import metrics
 from fmb_tasks.assets.robot import ROBOT_VISUALS
 from fmb_tasks.envs.liquid import CupLiquid
 from fmb_tasks.envs.scene_builder import (
@@ -31,10 +32,21 @@ UPRIGHT_TOLERANCE_DEG = 10.0  # a placed cup must stand within 10 deg of vertica
 PLACE_HEIGHT_TOLERANCE = 0.01  # m between the cup's outer bottom and the platform top
 CUP_REST_SPEED = 0.05  # m/s; a cup moving faster is not "resting" on the platform
 
-# Episode accumulators kept in the state dict so a replay from env states reproduces them:
-# [steps, orientation_error, max_tilt, jerk_sq_sum, jerk_count, ever_grasped, prev_tilt,
-#  3 x TCP history (9 values)].
-_ACC_SIZE = 16
+
+
+class Acc:
+    """Columns of the running episode metrics, ``(num_envs, SIZE)``, kept in the state dict
+    (``state["task"]["accumulators"]``) so that a replay from env states reproduces them."""
+
+    STEPS = 0  # control steps so far
+    OE = 1  # orientation error so far (rad s)
+    MAX_TILT = 2  # rad
+    JERK_SQ_SUM = 3  # sum of squared TCP jerk norms (m^2 / s^6)
+    JERK_COUNT = 4
+    EVER_GRASPED = 5  # 0 or 1
+    LAST_TILT = 6  # rad, the previous sample of the trapezoid
+    TCP_HISTORY = slice(7, 16)  # the last three TCP positions, oldest first (m)
+    SIZE = 16
 
 
 ENV_ID = "FMB-CupTransport-v1"
@@ -234,7 +246,7 @@ class CupTransportEnv(BaseEnv):
             self.platform_height = torch.tensor(
                 [c.platform_height for c in self.episode_configs], dtype=torch.float32)
             self.spill_fraction = torch.zeros(self.num_envs)
-            self._accumulators = torch.zeros((self.num_envs, _ACC_SIZE))
+            self._accumulators = torch.zeros((self.num_envs, Acc.SIZE))
             self._cup_velocity = torch.zeros((self.num_envs, 3))
         if self.fluid_enabled:
             if self.liquid is None:
@@ -331,27 +343,30 @@ class CupTransportEnv(BaseEnv):
         self._accumulate_metrics(self.cup_tilt(), self.agent.tcp.pose.p)
 
     def _accumulate_metrics(self, tilt: torch.Tensor, tcp: torch.Tensor) -> None:
-        """Running OE (trapezoid), MTA and TS over control-step samples, matching
-        ``fmb_tasks.metrics`` applied to the ``info`` series of the same steps."""
+        """Running OE (trapezoid), MTA and TS over control-step samples, with the one-step
+        formulas of ``fmb_tasks.metrics`` (whose series functions give the same numbers from
+        the ``info`` series of the same steps)."""
         acc = self._accumulators
         dt = self.control_dt
-        steps = acc[:, 0]
+        steps = acc[:, Acc.STEPS]
         has_prev = steps >= 1
-        acc[:, 1] += torch.where(has_prev, 0.5 * (acc[:, 6] + tilt) * dt, 0.0)
-        acc[:, 2] = torch.maximum(acc[:, 2], tilt)
-        hist = acc[:, 7:16].view(-1, 3, 3)  # oldest first
-        jerk = (tcp - 3 * hist[:, 2] + 3 * hist[:, 1] - hist[:, 0]) / dt**3
+        increment = metrics.trapezoid(acc[:, Acc.LAST_TILT], tilt, dt)
+        acc[:, Acc.OE] += torch.where(has_prev, increment, 0.0)
+        acc[:, Acc.MAX_TILT] = torch.maximum(acc[:, Acc.MAX_TILT], tilt)
+        hist = acc[:, Acc.TCP_HISTORY].view(-1, 3, 3)  # oldest first
+        third = metrics.jerk(hist[:, 0], hist[:, 1], hist[:, 2], tcp, dt)
         has_jerk = steps >= 3
-        acc[:, 3] += torch.where(has_jerk, (jerk**2).sum(-1), 0.0)
-        acc[:, 4] += has_jerk.float()
-        acc[:, 6] = tilt
-        acc[:, 7:16] = torch.cat([hist[:, 1], hist[:, 2], tcp], dim=-1)
-        acc[:, 0] += 1
+        acc[:, Acc.JERK_SQ_SUM] += torch.where(has_jerk, (third**2).sum(-1), 0.0)
+        acc[:, Acc.JERK_COUNT] += has_jerk.float()
+        acc[:, Acc.LAST_TILT] = tilt
+        acc[:, Acc.TCP_HISTORY] = torch.cat([hist[:, 1], hist[:, 2], tcp], dim=-1)
+        acc[:, Acc.STEPS] += 1
         if hasattr(self, "cup"):
             # The contact query is the costliest part of a state step; evaluate() of the same
             # step reuses it.
             self._step_grasped = self.agent.is_grasping(self.cup)
-            acc[:, 5] = torch.maximum(acc[:, 5], self._step_grasped.float())
+            acc[:, Acc.EVER_GRASPED] = torch.maximum(acc[:, Acc.EVER_GRASPED],
+                                                     self._step_grasped.float())
 
     # ---------------------------------------------------------------------- evaluation --
     def evaluate(self) -> dict[str, Any]:
@@ -374,7 +389,7 @@ class CupTransportEnv(BaseEnv):
         acc = self._accumulators
         return dict(
             is_grasped=is_grasped,
-            ever_grasped=acc[:, 5] > 0,
+            ever_grasped=acc[:, Acc.EVER_GRASPED] > 0,
             is_placed=is_placed,
             is_upright=is_upright,
             is_released=is_released,
@@ -383,9 +398,10 @@ class CupTransportEnv(BaseEnv):
             tilt_deg=torch.rad2deg(tilt),
             tilt_rad=tilt,
             tcp_pos=self.agent.tcp.pose.p.clone(),
-            orientation_error=acc[:, 1].clone(),
-            max_tilt_deg=torch.rad2deg(acc[:, 2]),
-            trajectory_smoothness=acc[:, 3] / torch.clamp(acc[:, 4], min=1.0),
+            orientation_error=acc[:, Acc.OE].clone(),
+            max_tilt_deg=torch.rad2deg(acc[:, Acc.MAX_TILT]),
+            trajectory_smoothness=acc[:, Acc.JERK_SQ_SUM] / torch.clamp(acc[:, Acc.JERK_COUNT],
+                                                                         min=1.0),
             success=is_placed & is_upright & is_released & is_robot_static & low_spill,
             instruction=[c.instruction for c in self.episode_configs],
         )

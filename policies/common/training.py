@@ -180,11 +180,12 @@ def train_vae(cfg, data: list[Path], run: RunConfig) -> dict:
 def _periodic_eval(run: RunConfig):
     def evaluate_fn(checkpoint: Path, epoch: int) -> dict[str, float]:
         from fmb_tasks.evaluation import EvalSettings, evaluate
+        from policies.registry import make_policy
 
         settings = EvalSettings(policy=str(checkpoint), splits=tuple(run.eval_splits),
                                 num_configs=run.eval_num_configs, seeds=(0,), obs_mode="rgbd",
                                 fluid=False)
-        results = evaluate(settings, Path(run.out) / f"eval_epoch{epoch:04d}",
+        results = evaluate(settings, Path(run.out) / f"eval_epoch{epoch:04d}", make_policy,
                            videos_per_split=0)
         return {f"eval/{split}/success_rate": data["summary"]["success_rate"]["mean"]
                 for split, data in results["aggregates"].items()}

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from fmb_tasks.datagen import pipeline
+from fmb_tasks.datagen.grasp_planning import plan_grasps
 from fmb_tasks.datagen.pipeline import GenerationSettings, generate
 from fmb_tasks.datagen.planner import Plan, Segment
 from fmb_tasks.datagen.scene import scene_geometry
@@ -157,19 +158,10 @@ def test_screens_reject_a_planted_jerky_transport(generated) -> None:
     env = generator.env
     env.reset(seed=0, options={"config_index": 0})
     geometry = scene_geometry(env)
-    rng = np.random.default_rng(0)
-    start = env.unwrapped.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
-    _, candidates = generator._propose(rng)
-    verdicts = [(generator.judge.judge(c, geometry, None), c) for c in candidates]
-    plan = None
-    for verdict, candidate in sorted(verdicts, key=lambda vc: -vc[0].confidence):
-        if verdict.accept:
-            try:
-                plan = generator.planner.plan(candidate, geometry, start, rng)
-                break
-            except Exception:  # noqa: BLE001 - the next judged grasp
-                continue
-    assert plan is not None
+    found = plan_grasps(env, geometry, generator.planner, generator.judge,
+                        np.random.default_rng(0), grasps_to_plan=1)
+    assert found.plans, found.reason
+    plan = found.plans[0][0]
     # The same path, six times faster: 36x the acceleration of the screened plan.
     segments = []
     for segment in plan.segments:
@@ -179,8 +171,8 @@ def test_screens_reject_a_planted_jerky_transport(generated) -> None:
             motion = TimedPath(dt=motion.dt, qpos=fast, ee_pos=None, peak={}, dilation=1.0)
         segments.append(Segment(segment.name, motion, segment.gripper))
     jerky = Plan(segments, plan.grasp_pose, plan.place_pose, plan.place_xy, plan.carry_peak)
-    env.reset(seed=0, options={"config_index": 0})
-    jerky_run = execute_plan(env, jerky, ScreenSettings(), geometry.rim_height)
+    jerky_run, _ = execute_plan(env, jerky, ScreenSettings(), geometry.rim_height,
+                                dict(seed=0, options={"config_index": 0}))
     assert not jerky_run.accepted
     assert jerky_run.stage in ("tilt_screen", "fluid_screen", "task"), jerky_run.reason
     # It fails for what the screens measure: spill, slosh or tilt beyond their limits.

@@ -83,13 +83,14 @@ def annotate(h5_path: Path, keyframes: list[dict], fmb: dict) -> None:
 def scripted_demo(tmp_path_factory) -> Path:
     """The whole scripted episode (obs_mode state_dict: the TCP pose and qpos are recorded,
     no images), annotated with its grasp and place keyframes."""
-    from fmb_tasks.rollout import run_scripted_episode
+    from fmb_tasks.rollout import record_episode
+    from policies.scripted import ScriptedPolicy
 
     out = tmp_path_factory.mktemp("scripted_demo")
     with torch_threads(1):
-        result = run_scripted_episode(SPLIT, CONFIG_INDEX, SEED, out_dir=out,
-                                      obs_mode="state_dict", video=False,
-                                      env_kwargs={"fluid": False})
+        result = record_episode(ScriptedPolicy(), SPLIT, CONFIG_INDEX, SEED, out_dir=out,
+                                obs_mode="state_dict", video=False,
+                                env_kwargs={"fluid": False})
     assert result.success
     path = Path(result.trajectory)
     with h5py.File(path) as f:
@@ -105,15 +106,17 @@ def scripted_demo(tmp_path_factory) -> Path:
 def demo_file(tmp_path_factory, scripted_demo) -> Path:
     """The scripted episode recorded in rgbd (SENSOR_SIZE px images) up to STEPS_AFTER_GRASP
     steps after the grasp, with the whole episode's keyframes."""
-    from fmb_tasks.rollout import run_scripted_episode
+    from fmb_tasks.rollout import record_episode
+    from policies.scripted import ScriptedPolicy
 
     meta = json.loads(scripted_demo.with_suffix(".json").read_text())["episodes"][0]
     keyframes = meta["fmb"]["keyframes"]
     grasp = keyframes[0]["step"]
     out = tmp_path_factory.mktemp("demo")
     with torch_threads(1):
-        result = run_scripted_episode(
-            SPLIT, CONFIG_INDEX, SEED, out_dir=out, obs_mode="rgbd", video=False,
+        result = record_episode(
+            ScriptedPolicy(), SPLIT, CONFIG_INDEX, SEED, out_dir=out, obs_mode="rgbd",
+            video=False,
             env_kwargs={"fluid": False,
                         "sensor_configs": {"width": SENSOR_SIZE, "height": SENSOR_SIZE}},
             max_steps=grasp + STEPS_AFTER_GRASP)

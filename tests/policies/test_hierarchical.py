@@ -21,7 +21,6 @@ from lowlevel_tiny import OBS, dp_config, ldp_config, vae_config
 
 from fmb_tasks.envs.scene_builder import ROBOT_BASE_POSE
 from fmb_tasks.language import tokenize
-from policies.base import make_policy
 from policies.chunk_policy import ChunkPolicy
 from policies.common.action_repr import GRIP, GRIPPER_OPEN_WIDTH, pose_to_9d
 from policies.common.checkpoint import config_dict, read_checkpoint, save_checkpoint
@@ -38,6 +37,7 @@ from policies.keyframe.configuration_keyframe import get_config
 from policies.keyframe.modeling_keyframe import KeyframePolicy
 from policies.keyframe.training import save_checkpoint as save_keyframe_checkpoint
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
+from policies.registry import make_policy
 
 # The keyframe cpu preset shrunk to a few ms per prediction (as in test_keyframe_policy).
 KEYFRAME_TINY = get_config("cpu").replace(image_size=16, patch_size=4, dim=32, heads=2,

@@ -1,0 +1,82 @@
+"""Success rate against the number of training demos, from evaluation results: a PNG plot and a
+markdown table.
+
+    python scripts/learning_curve.py --out docs/learning_curve.png \
+        --run "low level (oracle goal)" 50 runs/eval_ldp50/results.json \
+        --run "low level (oracle goal)" 100 runs/eval_ldp100/results.json \
+        --run "RVT-style + LDP" 100 runs/eval_hier100/results.json
+
+Each ``--run LABEL DEMOS RESULTS`` adds one point to the curve named LABEL; the split is
+``--split`` (in_domain by default). A results file evaluated on fewer than 50 configs is drawn
+hollow and marked "smoke" in the table.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fmb_tasks import cli
+
+
+@dataclass
+class Args:
+    run: list[tuple[str, int, Path]] = field(default_factory=list)
+    """LABEL DEMOS RESULTS.json, once per point."""
+    out: Path = Path("learning_curve.png")
+    split: str = "in_domain"
+
+
+def read_point(path: Path, split: str) -> tuple[float, int]:
+    if not path.is_file():
+        raise FileNotFoundError(f"no results file {path} (scripts/eval.py writes results.json)")
+    data = json.loads(path.read_text())
+    if split not in data["aggregates"]:
+        raise ValueError(f"{path} has no {split!r} results; it has "
+                         f"{', '.join(data['aggregates'])}")
+    summary = data["aggregates"][split]
+    trials = sum(seed["trials"] for seed in summary["per_seed"].values())
+    return float(summary["summary"]["success_rate"]["mean"]), trials
+
+
+def main(args: Args) -> None:
+    if not args.run:
+        raise ValueError("give one or more --run LABEL DEMOS RESULTS.json")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves: dict[str, list[tuple[int, float, int]]] = {}
+    for label, demos, path in args.run:
+        rate, trials = read_point(Path(path), args.split)
+        curves.setdefault(label, []).append((int(demos), rate, trials))
+    fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=150)
+    rows = ["| method | demos | SR (%) | trials |", "|---|---|---|---|"]
+    for label, points in curves.items():
+        points.sort()
+        xs, ys = [p[0] for p in points], [p[1] for p in points]
+        line, = ax.plot(xs, ys, "-", label=label)
+        for demos, rate, trials in points:
+            full = trials >= 50
+            ax.plot(demos, rate, "o", color=line.get_color(),
+                    markerfacecolor=line.get_color() if full else "white")
+            rows.append(f"| {label} | {demos} | {rate:.1f} | {trials}"
+                        f"{'' if full else ' (smoke)'} |")
+    ax.set_xlabel("training demos")
+    ax.set_ylabel(f"{args.split} success rate (%)")
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out)
+    table = "\n".join(rows)
+    args.out.with_suffix(".md").write_text(table + "\n")
+    print(table)
+    print(f"\nwrote {args.out} and {args.out.with_suffix('.md')}")
+
+
+if __name__ == "__main__":
+    cli.run(main, Args)

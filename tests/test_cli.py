@@ -1,0 +1,31 @@
+"""Every script answers a bad argument with one line naming the problem and a non-zero exit,
+never a Python traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+BAD_CALLS = {
+    "generate_demos.py": ["--obs-mode", "rgb"],
+    "dataset_info.py": ["/nonexistent/dataset"],
+    "eval.py": ["--policy", "no-such-policy", "--num-configs", "1"],
+    "train_vae.py": ["cpu", "--data", "/nonexistent"],
+    "train_ldp.py": ["proprio", "--data", "/nonexistent", "--vae", "/nonexistent.pt"],
+    "train_dp.py": ["cpu", "--data", "/nonexistent"],
+    "train_keyframe.py": ["--data", "/nonexistent"],
+    "make_hierarchical.py": ["--keyframe", "/x.pt", "--low-level", "/y.pt", "--out", "/z.pt"],
+    "main_job.py": ["--splits", "test"],
+}
+
+
+@pytest.mark.parametrize("script", sorted(BAD_CALLS))
+def test_bad_arguments_give_one_line_and_no_traceback(script: str) -> None:
+    out = subprocess.run([sys.executable, f"scripts/{script}", *BAD_CALLS[script]],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode != 0, out.stdout[-500:]
+    assert "Traceback" not in out.stderr, out.stderr[-2000:]
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"{script}: error: "), last

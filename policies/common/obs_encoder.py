@@ -36,6 +36,9 @@ class ObsConfig:
     # What the policy is told to do: the keyframe goal pose, or the instruction (LDP-only).
     goal_source: Literal["keyframe", "instruction"] = "keyframe"
     instruction_dim: int = 64  # width of the pooled instruction embedding
+    # Also the goal relative to the current TCP pose (goal minus pose, 9-D): "how far, which
+    # way" directly, instead of two absolute poses the network must subtract itself.
+    goal_delta: bool = False
 
     def validate(self) -> None:
         if self.goal_source not in GOAL_SOURCES:
@@ -96,13 +99,21 @@ class ObsEncoder(nn.Module):
         self.goal_norm = Normalizer(GOAL_DIM)
         self.instruction = (InstructionEncoder(cfg.instruction_dim)
                             if cfg.goal_source == "instruction" else None)
+        self.use_goal_delta = cfg.goal_delta and self.instruction is None
+        self.goal_delta_norm = Normalizer(GOAL_DIM) if self.use_goal_delta else None
         goal_dim = cfg.instruction_dim if self.instruction is not None else GOAL_DIM
+        goal_dim += GOAL_DIM if self.use_goal_delta else 0
         self.out_dim = (len(cfg.cameras) * cfg.n_obs_steps * cfg.vision_feature_dim
                         + cfg.proprio_history * PROPRIO_DIM + goal_dim)
 
     def fit(self, proprio: torch.Tensor, goal: torch.Tensor) -> None:
+        """Statistics from ``proprio`` (N, PROPRIO_DIM) per step, or (N, history, PROPRIO_DIM)
+        with the current step last, and the matching ``goal`` (N, GOAL_DIM)."""
         self.proprio_norm.fit(proprio)
         self.goal_norm.fit(goal)
+        if self.goal_delta_norm is not None:
+            current = proprio[:, -1] if proprio.dim() == 3 else proprio
+            self.goal_delta_norm.fit(goal - current[:, :GOAL_DIM])
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         feats = []
@@ -113,6 +124,10 @@ class ObsEncoder(nn.Module):
         feats.append(self.proprio_norm.normalize(batch["proprio"]).flatten(1))
         if self.instruction is None:
             feats.append(self.goal_norm.normalize(batch["goal"]))
+            if self.goal_delta_norm is not None:
+                # The proprio's first GOAL_DIM entries are the current TCP pose (9-D).
+                current = batch["proprio"][:, -1, :GOAL_DIM]
+                feats.append(self.goal_delta_norm.normalize(batch["goal"] - current))
         else:
             if "instruction_tokens" not in batch:
                 raise ValueError("this policy is conditioned on the instruction "

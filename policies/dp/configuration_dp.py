@@ -29,10 +29,10 @@ DP_PRESETS: dict[str, DPConfig] = {
                                   step_embed_dim=64),
         train=PolicyTrainConfig(epochs=30, warmup_steps=100, lr=3e-4)),
     # No cameras: the proprioceptive history and the goal pose alone (the keyframe goal
-    # carries where the cup is and where it goes). Trains in minutes on a CPU core, and a run
-    # needs no rendering (obs_mode state_dict).
+    # carries where the cup is and where it goes), plus the goal relative to the hand.
+    # Trains in minutes on a CPU core, and a run needs no rendering (obs_mode state_dict).
     "proprio": DPConfig(
-        obs=ObsConfig(cameras=(), image_size=64, n_obs_steps=1),
+        obs=ObsConfig(cameras=(), image_size=64, n_obs_steps=1, goal_delta=True),
         diffusion=DiffusionConfig(num_inference_steps=10, down_dims=(64, 128, 256),
                                   step_embed_dim=64),
         train=PolicyTrainConfig(epochs=100, batch_size=256, warmup_steps=200, lr=3e-4)),

@@ -92,8 +92,9 @@ def test_a_camera_free_policy_conditions_on_proprioception_and_goal_only():
     from dataclasses import replace
 
     cfg = ldp_config()
-    model = fitted(LatentDiffusionPolicy(replace(cfg, obs=replace(cfg.obs, cameras=())),
-                                         vae_config()))
+    obs = replace(cfg.obs, cameras=(), goal_delta=True)
+    model = fitted(LatentDiffusionPolicy(replace(cfg, obs=obs), vae_config()))
+    assert model.obs_encoder.goal_delta_norm is not None
     assert not list(model.obs_encoder.vision)
     batch = fake_batch(model)
     assert not any(k.startswith("image.") for k in batch)

@@ -56,6 +56,19 @@ class PolicyTrainConfig:
     num_workers: int = 0
 
 
+def small_diffusion() -> DiffusionConfig:
+    """The CPU presets' denoiser: a small U-Net, 10 DDIM steps at run time."""
+    return DiffusionConfig(num_inference_steps=10, down_dims=(64, 128, 256), step_embed_dim=64)
+
+
+def cpu_train() -> PolicyTrainConfig:
+    return PolicyTrainConfig(epochs=30, warmup_steps=100, lr=3e-4)
+
+
+def proprio_train() -> PolicyTrainConfig:
+    return PolicyTrainConfig(epochs=100, batch_size=256, warmup_steps=200, lr=3e-4)
+
+
 def from_dict(cls: type, data: dict[str, Any]) -> Any:
     """Rebuild a (nested) config dataclass from ``dataclasses.asdict`` output."""
     hints = typing.get_type_hints(cls)

@@ -55,6 +55,17 @@ class ObsConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
 
+def cpu_obs() -> ObsConfig:
+    """Both cameras at 64x64, a quarter-width ResNet-18 (the CPU presets)."""
+    return ObsConfig(image_size=64, n_obs_steps=4, vision_width=16, vision_feature_dim=64,
+                     num_keypoints=16)
+
+
+def proprio_obs() -> ObsConfig:
+    """No cameras: proprioceptive history, the goal and the goal relative to the hand."""
+    return ObsConfig(cameras=(), image_size=64, n_obs_steps=1, goal_delta=True)
+
+
 class InstructionEncoder(nn.Module):
     """Token embeddings plus learned positions, mean-pooled over the non-padding tokens, then
     an MLP. Positions keep some word order ("put the ... on the red platform"); the

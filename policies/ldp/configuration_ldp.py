@@ -4,8 +4,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-from policies.common.config import DiffusionConfig, ExecutionConfig, PolicyTrainConfig
-from policies.common.obs_encoder import ObsConfig
+from policies.common.config import (
+    DiffusionConfig,
+    ExecutionConfig,
+    PolicyTrainConfig,
+    cpu_train,
+    proprio_train,
+    small_diffusion,
+)
+from policies.common.obs_encoder import ObsConfig, cpu_obs, proprio_obs
 
 
 @dataclass
@@ -24,20 +31,11 @@ LDP_PRESETS: dict[str, LDPConfig] = {
     "paper": LDPConfig(),
     # Two CPU cores, under an hour: 64x64 images, a quarter-width ResNet-18,
     # a small U-Net and 10 DDIM steps (4 frames and a 20-step history, as the paper).
-    "cpu": LDPConfig(
-        obs=ObsConfig(image_size=64, n_obs_steps=4, vision_width=16, vision_feature_dim=64,
-                      num_keypoints=16),
-        diffusion=DiffusionConfig(num_inference_steps=10, down_dims=(64, 128, 256),
-                                  step_embed_dim=64),
-        train=PolicyTrainConfig(epochs=30, warmup_steps=100, lr=3e-4)),
+    "cpu": LDPConfig(obs=cpu_obs(), diffusion=small_diffusion(), train=cpu_train()),
     # No cameras: the proprioceptive history and the goal pose alone (the keyframe goal
     # carries where the cup is and where it goes), plus the goal relative to the hand.
     # Trains in minutes on a CPU core, and a run needs no rendering (obs_mode state_dict).
-    "proprio": LDPConfig(
-        obs=ObsConfig(cameras=(), image_size=64, n_obs_steps=1, goal_delta=True),
-        diffusion=DiffusionConfig(num_inference_steps=10, down_dims=(64, 128, 256),
-                                  step_embed_dim=64),
-        train=PolicyTrainConfig(epochs=100, batch_size=256, warmup_steps=200, lr=3e-4)),
+    "proprio": LDPConfig(obs=proprio_obs(), diffusion=small_diffusion(), train=proprio_train()),
 }
 
 

@@ -177,6 +177,40 @@ def aggregate(outcomes: list[EpisodeOutcome]) -> dict[str, Any]:
     return result
 
 
+FAILURE_MODES = ("success", "knocked over before a grasp", "never grasped",
+                 "grasped, not placed", "placed, spilled", "placed, not upright/released/static")
+KNOCKED_OVER_DEG = 45.0
+
+
+def failure_mode(record: dict[str, Any]) -> str:
+    """The first of ``FAILURE_MODES`` that describes a trial (a dict of ``EpisodeOutcome``)."""
+    if record["success"]:
+        return FAILURE_MODES[0]
+    if not record.get("grasped"):
+        return FAILURE_MODES[1] if record["max_tilt_deg"] > KNOCKED_OVER_DEG else FAILURE_MODES[2]
+    if not record.get("placed"):
+        return FAILURE_MODES[3]
+    return FAILURE_MODES[4] if record["spill_fraction"] >= 0.05 else FAILURE_MODES[5]
+
+
+def failure_modes(records: list[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    """Per split: how many trials fall in each of ``FAILURE_MODES``."""
+    table: dict[str, dict[str, int]] = {}
+    for record in records:
+        row = table.setdefault(record["split"], dict.fromkeys(FAILURE_MODES, 0))
+        row[failure_mode(record)] += 1
+    return table
+
+
+def failure_table(table: dict[str, dict[str, int]]) -> str:
+    lines = ["| split | trials | " + " | ".join(FAILURE_MODES) + " |",
+             "|---|---|" + "---|" * len(FAILURE_MODES)]
+    for split, row in table.items():
+        lines.append(f"| {split} | {sum(row.values())} | "
+                     + " | ".join(str(row[m]) for m in FAILURE_MODES) + " |")
+    return "\n".join(lines)
+
+
 def _fmt(stat: dict[str, float], digits: int) -> str:
     if math.isnan(stat["mean"]):
         return "n/a"

@@ -182,3 +182,22 @@ def test_eval_refuses_a_checkpoint_that_would_run_code(tmp_path):
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert "corrupt or truncated" in out.stderr and str(truncated) in out.stderr
+
+
+def test_failure_modes_classify_each_trial_once():
+    from fmb_tasks.evaluation import FAILURE_MODES, failure_modes, failure_table
+
+    base = dict(split="in_domain", seed=0, success=False, spill_fraction=0.0,
+                max_tilt_deg=3.0, grasped=True, placed=True)
+    records = [
+        {**base, "config_index": 0, "success": True},
+        {**base, "config_index": 1, "grasped": False, "placed": False, "max_tilt_deg": 88.0},
+        {**base, "config_index": 2, "grasped": False, "placed": False},
+        {**base, "config_index": 3, "placed": False},
+        {**base, "config_index": 4, "spill_fraction": 0.2},
+        {**base, "config_index": 5},
+    ]
+    table = failure_modes(records)
+    assert list(table["in_domain"].values()) == [1, 1, 1, 1, 1, 1]
+    assert list(table["in_domain"]) == list(FAILURE_MODES)
+    assert "| in_domain | 6 | 1 | 1 | 1 | 1 | 1 | 1 |" in failure_table(table)

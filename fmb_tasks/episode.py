@@ -106,6 +106,10 @@ def recorded(env: Any, out_dir: Path, name: str, trajectory: bool, video: bool,
                             trajectory_name=name, save_video=video, video_fps=20,
                             max_steps_per_video=max_steps, source_type=source_type,
                             source_desc=source_desc)
+    if trajectory:
+        # Every task kwarg, not only those given to gym.make: the file rebuilds the same env.
+        env_info = wrapped._json_data["env_info"]  # noqa: SLF001 - RecordEpisode's JSON header
+        env_info["env_kwargs"] = {**env.unwrapped.task_kwargs(), **env_info["env_kwargs"]}
     try:
         yield wrapped
     finally:

@@ -28,6 +28,8 @@ def test_scripted_episode_records_and_replays_from_env_states(tmp_path):
     meta = json.loads(traj.with_suffix(".json").read_text())
     assert meta["env_info"]["env_id"] == "FMB-CupTransport-v1"
     assert meta["env_info"]["env_kwargs"]["split"] == "in_domain"
+    assert meta["env_info"]["env_kwargs"]["fluid"] is False  # given, and kept
+    assert meta["env_info"]["env_kwargs"]["fluid_two_way"] is True  # a default, recorded
     assert meta["episodes"][0]["reset_kwargs"]["options"]["config_index"] == 0
     with h5py.File(traj) as f:
         group = f["traj_0"]

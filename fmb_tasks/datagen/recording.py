@@ -187,7 +187,9 @@ def write_trajectory(path: Path, env, record: ExecutionRecord, observations: Any
         _write_tree(group, "env_states", record.stacked_states(), compress=True)
         group.create_dataset("rewards", data=np.array(record.rewards, np.float32))
     base = env.unwrapped
-    meta = dict(env_info=parse_env_info(env), source_type=source_type,
+    env_info = parse_env_info(env)
+    env_info["env_kwargs"] = {**base.task_kwargs(), **env_info["env_kwargs"]}
+    meta = dict(env_info=env_info, source_type=source_type,
                 source_desc=source_desc,
                 episodes=[dict(episode_id=0, episode_seed=int(base._episode_seed[0]),  # noqa: SLF001
                                control_mode=base.control_mode,

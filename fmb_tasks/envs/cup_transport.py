@@ -144,6 +144,15 @@ class CupTransportEnv(BaseEnv):
         super().__init__(*args, robot_uids=ROBOT_VISUALS[robot_visuals], num_envs=num_envs,
                          reconfiguration_freq=reconfiguration_freq, **kwargs)
 
+    def task_kwargs(self) -> dict[str, Any]:
+        """Every task kwarg that changes an episode, with the value this env runs with; a
+        trajectory file that records them rebuilds the same env whatever the defaults are."""
+        return dict(split=self.split, robot_init_qpos_noise=self.robot_init_qpos_noise,
+                    robot_visuals=self.robot_visuals, fluid=self.fluid_enabled,
+                    particle_spacing=self.particle_spacing, fluid_two_way=self.fluid_two_way,
+                    liquid_in_sensors=self.liquid_in_sensors,
+                    fluid_sleep_after=self.fluid_sleep_after)
+
     # ------------------------------------------------------------------ configuration --
     @property
     def _default_sim_config(self) -> SimConfig:

@@ -42,7 +42,11 @@ def test_one_episode_is_generated_screened_and_recorded(generated) -> None:
     assert summary["stage_counts"]["grasp_proposals"] > summary["stage_counts"]["judge_accepted"]
     assert any(k.startswith("judge: ") for k in summary["rejection_reasons"])
     meta = json.loads((out / "trajectory.json").read_text())
-    assert meta["env_info"]["env_kwargs"]["control_mode"] == "pd_joint_pos"
+    kwargs = meta["env_info"]["env_kwargs"]
+    assert kwargs["control_mode"] == "pd_joint_pos"
+    # Every task kwarg is recorded, defaults included, so the file rebuilds the same env.
+    assert kwargs["fluid"] is True and kwargs["robot_visuals"] == "light"
+    assert kwargs["fluid_sleep_after"] == 1.0 and kwargs["particle_spacing"] == 0.007
     episode = meta["episodes"][0]
     fmb = episode["fmb"]
     assert [k["name"] for k in fmb["keyframes"]] == ["grasp", "place"]

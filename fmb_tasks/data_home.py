@@ -69,11 +69,14 @@ def write_manifest(folder: Path, kind: str, split: str, settings: dict[str, Any]
     (a run writes the manifest once when it starts, so that a killed run's folder has one)."""
     previous = read_manifest(folder) or {}
     runs = list(previous.get("runs", []))
+    now = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     if finished_run:
-        runs.append({"finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **code_commit()})
+        runs.append({"finished": now, **code_commit()})
     extra = {k: v for k, v in previous.items() if k == "observations"} | (extra or {})
     manifest = {"manifest_version": MANIFEST_VERSION, "kind": kind, "split": split,
                 "settings": settings, "counts": counts, **extra, "runs": runs}
+    if not finished_run:
+        manifest["running"] = {"started": now, **code_commit()}
     tmp = Path(folder) / (MANIFEST + ".tmp")
     tmp.write_text(json.dumps(manifest, indent=2))
     os.replace(tmp, Path(folder) / MANIFEST)

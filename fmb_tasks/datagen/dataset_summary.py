@@ -52,7 +52,9 @@ def summarize_dataset(folder: Path) -> dict[str, Any]:
         folder=str(folder),
         split=manifest.get("split"),
         settings=manifest.get("settings"),
-        commits=[run.get("commit") for run in manifest.get("runs", [])],
+        commits=[run.get("commit") for run in
+                 [*manifest.get("runs", []), *([manifest["running"]] if "running" in manifest
+                                               else [])]],
         episodes=len(logs),
         demos=len(accepted),
         missing_files=missing,

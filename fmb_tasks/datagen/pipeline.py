@@ -374,6 +374,8 @@ def generate(settings: GenerationSettings, out: Path | None = None, num_workers:
     data_home.check_writable(out / "episodes", _MIN_FREE_BYTES + _BYTES_PER_DEMO * len(todo))
     data_home.write_manifest(out, "demos", settings.split, asdict(settings),
                              _counts(list(done.values())), finished_run=False)
+    for marker in (out / "in_flight").glob("*.pid"):
+        marker.unlink()  # left by workers of a run that was killed
     start = time.time()
     new_logs: list[EpisodeLog] = []
     with tqdm(total=settings.num_episodes, initial=len(done), desc="demos",

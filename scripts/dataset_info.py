@@ -7,13 +7,18 @@ seconds per stage, size on disk, and observation keys and shapes.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import tyro
 
-from fmb_tasks import cli
+# Importing the task stack prints Taichi's banner on stdout; it goes to stderr, so --json
+# output is JSON alone.
+with contextlib.redirect_stdout(sys.stderr):
+    from fmb_tasks import cli
 
 
 @dataclass

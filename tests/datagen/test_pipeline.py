@@ -227,3 +227,15 @@ def test_planner_goal_gives_the_plans_grasp_then_place(generated) -> None:
     assert after[2] > before[2]
     with pytest.raises(ValueError, match="planner"):
         make_goal_provider("oracle")
+
+
+def test_dataset_info_summarises_the_folder(generated) -> None:
+    out, _ = generated
+    result = subprocess.run([sys.executable, "scripts/dataset_info.py", str(out), "--json"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    info = json.loads(result.stdout)  # JSON alone on stdout
+    assert info["demos"] == 1 and info["episodes"] == 1 and not info["missing_files"]
+    assert info["funnel"][-1] == {"stage": "accepted demos", "into": 1, "out": 1}
+    assert info["observations"]["obs/sensor_data/front_camera/rgb"][0][1:] == [64, 64, 3]
+    assert 0 < info["megabytes_per_demo"] < 4

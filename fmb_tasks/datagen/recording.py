@@ -154,7 +154,8 @@ def _write_tree(group: h5py.Group, name: str, data: Any, compress: bool) -> None
     if isinstance(data, dict):
         sub = group.create_group(name, track_order=True)
         for key, value in data.items():
-            _write_tree(sub, key, value, compress or key in ("rgb", "depth", "segmentation"))
+            _write_tree(sub, key, value, compress or key in ("rgb", "depth", "segmentation",
+                                                             "pointcloud"))
         return
     data = np.asarray(data)
     if data.dtype == np.float64:

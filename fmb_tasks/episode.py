@@ -66,8 +66,8 @@ def run_episode(env: Any, policy: EpisodePolicy, max_steps: int, reset_kwargs: d
     if on_reset is not None:
         on_reset(obs, info)
     policy.reset(env)
-    step, stopped = 0, None
-    while step < max_steps and stopped is None:
+    step, stopped, ended = 0, None, False
+    while step < max_steps and stopped is None and not ended:
         action = policy.act(obs, step)
         chunk = action if action.ndim == 3 else action[:, None]
         for k in range(chunk.shape[1]):
@@ -78,8 +78,6 @@ def run_episode(env: Any, policy: EpisodePolicy, max_steps: int, reset_kwargs: d
             ended = stop_on_termination and bool(torch.as_tensor(terminated).any())
             if stopped is not None or step >= max_steps or ended:
                 break
-        if stop_on_termination and bool(torch.as_tensor(terminated).any()):
-            break
     return EpisodeRun(
         steps=step, success=bool(first(info["success"])),
         ever_grasped=bool(first(info["ever_grasped"])), placed=bool(first(info["is_placed"])),

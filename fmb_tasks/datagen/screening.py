@@ -19,7 +19,7 @@ from transforms3d.quaternions import quat2mat
 
 from fmb_tasks.datagen.planner import Plan
 from fmb_tasks.datagen.recording import ExecutionRecord
-from fmb_tasks.episode import run_episode
+from fmb_tasks.episode import first, run_episode
 
 SETTLE_STEPS = 10  # control steps holding the last target, so the robot comes to rest
 
@@ -48,12 +48,6 @@ class Execution:
         data = asdict(self)
         data.pop("tcp_poses")
         return data
-
-
-def _first(value) -> float:
-    if torch.is_tensor(value):
-        return float(value.reshape(-1)[0])
-    return float(np.asarray(value).reshape(-1)[0])
 
 
 def _surface_level(env) -> float | None:
@@ -118,7 +112,7 @@ def execute_plan(env, plan: Plan, settings: ScreenSettings, rim_height: float,
         tcp_poses.append(env.unwrapped.agent.tcp.pose.raw_pose[0].cpu().tolist())
         level = _surface_level(env)
         levels.append(np.nan if level is None else level)
-        tilt = _first(info["tilt_deg"])
+        tilt = float(first(info["tilt_deg"]))
         if settings.enabled and tilt > settings.max_tilt_deg:
             return (f"cup tilted {tilt:.1f} deg at step {step} "
                     f"(limit {settings.max_tilt_deg:.0f})")

@@ -24,8 +24,14 @@ from mani_skill.utils.geometry.rotation_conversions import (
 
 ACTION_DIM = 10
 POS = slice(0, 3)
+POSE = slice(0, 9)  # position + 6D rotation
 ROT = slice(3, 9)
 GRIP = 9
+# Where the low level's poses are expressed: the world, or the frame of the episode's current
+# goal pose (the grasp, then the place keyframe). In the goal frame a trajectory that ends at
+# the goal ends at the identity wherever the cup stands and however it is grasped, so a few
+# demos cover the workspace; the world frame keeps absolute targets (the paper's choice).
+ACTION_FRAMES = ("world", "goal")
 # Nominal opening of the Panda hand (two fingers x 0.04 m). The width is linear in the
 # normalized gripper command: -1 (close) -> 0 m, +1 (open) -> 0.08 m.
 GRIPPER_OPEN_WIDTH = 0.08
@@ -61,6 +67,41 @@ def gripper_width_to_command(width: torch.Tensor) -> torch.Tensor:
 def pose_to_9d(pose: torch.Tensor) -> torch.Tensor:
     """(..., 7) SAPIEN pose (p, wxyz) -> (..., 9) position + 6D rotation."""
     return torch.cat([pose[..., :3], matrix_to_rot6d(quaternion_to_matrix(pose[..., 3:7]))], -1)
+
+
+def _goal_rotation(goal: torch.Tensor, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The goal's position and rotation matrix, with singleton axes added so that a (B, 9)
+    goal applies to every step of a (B, T, D) sequence."""
+    goal = goal.to(like)
+    while goal.ndim < like.ndim:
+        goal = goal.unsqueeze(-2)
+    return goal[..., POS], rot6d_to_matrix(goal[..., ROT])
+
+
+def to_goal_frame(poses: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """World-frame pose vectors (..., D >= 9: position, 6D rotation, then any other channels,
+    left as they are) -> the same poses in the frame of ``goal`` (..., 9):
+    ``p' = R_g^T (p - p_g)``, ``R' = R_g^T R``."""
+    goal_pos, goal_rot = _goal_rotation(goal, poses)
+    inv = goal_rot.transpose(-1, -2)
+    out = poses.clone()
+    out[..., POS] = (inv @ (poses[..., POS] - goal_pos).unsqueeze(-1)).squeeze(-1)
+    out[..., ROT] = matrix_to_rot6d(inv @ rot6d_to_matrix(poses[..., ROT]))
+    return out
+
+
+def from_goal_frame(poses: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`to_goal_frame`."""
+    goal_pos, goal_rot = _goal_rotation(goal, poses)
+    out = poses.clone()
+    out[..., POS] = (goal_rot @ poses[..., POS].unsqueeze(-1)).squeeze(-1) + goal_pos
+    out[..., ROT] = matrix_to_rot6d(goal_rot @ rot6d_to_matrix(poses[..., ROT]))
+    return out
+
+
+def check_action_frame(frame: str) -> None:
+    if frame not in ACTION_FRAMES:
+        raise ValueError(f"action_frame {frame!r} invalid; valid: {list(ACTION_FRAMES)}")
 
 
 def tcp_to_actions(tcp_pose: torch.Tensor, gripper_command: torch.Tensor) -> torch.Tensor:

@@ -7,6 +7,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from policies.common.action_repr import check_action_frame, from_goal_frame, to_goal_frame
 from policies.common.config import DiffusionConfig
 from policies.common.dataset import Episode, action_chunks
 from policies.common.diffusion import NoiseScheduler
@@ -19,12 +20,18 @@ class ChunkDiffusionModel(nn.Module):
 
     def __init__(self, obs_cfg: ObsConfig, diff_cfg: DiffusionConfig, target_len: int,
                  target_dim: int, horizon: int, action_offset: int,
-                 clip_sample: float | None) -> None:
+                 clip_sample: float | None, action_frame: str = "world") -> None:
         super().__init__()
+        check_action_frame(action_frame)
+        if action_frame == "goal" and obs_cfg.goal_source != "keyframe":
+            raise ValueError(f"action_frame 'goal' needs a goal pose (goal_source 'keyframe'), "
+                             f"got goal_source {obs_cfg.goal_source!r}; use action_frame "
+                             f"'world' for the instruction-conditioned policy")
         self.obs_cfg, self.diff_cfg = obs_cfg, diff_cfg
         self.target_shape = (target_len, target_dim)
         self.horizon, self.action_offset = horizon, action_offset
-        self.obs_encoder = ObsEncoder(obs_cfg)
+        self.action_frame = action_frame
+        self.obs_encoder = ObsEncoder(obs_cfg, goal_frame=action_frame == "goal")
         self.unet = ConditionalUnet1D(target_dim, self.obs_encoder.out_dim, diff_cfg.down_dims,
                                       diff_cfg.step_embed_dim, diff_cfg.kernel_size,
                                       diff_cfg.n_groups)
@@ -46,7 +53,16 @@ class ChunkDiffusionModel(nn.Module):
         """Normalization statistics from the training demos (before training)."""
         self.obs_encoder.fit(torch.cat([e.proprio for e in episodes]),
                              torch.cat([e.goal for e in episodes]))
-        self.fit_target_stats(action_chunks(episodes, self.horizon))
+        self.fit_target_stats(action_chunks(episodes, self.horizon, self.action_frame))
+
+    def _to_model_frame(self, actions: torch.Tensor, batch: dict[str, torch.Tensor]
+                        ) -> torch.Tensor:
+        return to_goal_frame(actions, batch["goal"]) if self.action_frame == "goal" else actions
+
+    def _to_world_frame(self, actions: torch.Tensor, batch: dict[str, torch.Tensor]
+                        ) -> torch.Tensor:
+        return (from_goal_frame(actions, batch["goal"]) if self.action_frame == "goal"
+                else actions)
 
     def _eps(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         return self.unet(x, t, cond)
@@ -54,7 +70,7 @@ class ChunkDiffusionModel(nn.Module):
     def compute_loss(self, batch: dict[str, torch.Tensor],
                      generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
         with torch.no_grad():
-            x0 = self.encode_target(batch["actions"])
+            x0 = self.encode_target(self._to_model_frame(batch["actions"], batch))
         cond = self.obs_encoder(batch)
         noise = torch.randn(x0.shape, generator=generator, device=x0.device)
         t = torch.randint(0, self.scheduler.num_train_steps, (x0.shape[0],),
@@ -67,9 +83,9 @@ class ChunkDiffusionModel(nn.Module):
     def predict_chunk(self, batch: dict[str, torch.Tensor],
                       generator: torch.Generator | None = None,
                       num_inference_steps: int | None = None) -> torch.Tensor:
-        """(B, horizon, 10) physical actions (rotation not yet re-orthonormalized)."""
+        """(B, horizon, 10) world-frame actions (rotation not yet re-orthonormalized)."""
         cond = self.obs_encoder(batch)
         steps = num_inference_steps or self.diff_cfg.num_inference_steps
         x = self.scheduler.ddim_sample(self._eps, (cond.shape[0], *self.target_shape), cond,
                                        steps, generator=generator, device=cond.device)
-        return self.decode_target(x)
+        return self._to_world_frame(self.decode_target(x), batch)

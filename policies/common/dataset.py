@@ -27,7 +27,12 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from policies.common.action_repr import pose_to_9d, tcp_to_actions
+from policies.common.action_repr import (
+    check_action_frame,
+    pose_to_9d,
+    tcp_to_actions,
+    to_goal_frame,
+)
 from policies.common.vision import preprocess_images
 
 PROPRIO_DIM = 19
@@ -163,14 +168,20 @@ def _instruction_tokens(obs: h5py.Group, info: dict, name: str) -> torch.Tensor:
     return torch.as_tensor(tokenize(text), dtype=torch.int64)
 
 
-def action_chunks(episodes: list[Episode], horizon: int) -> torch.Tensor:
+def action_chunks(episodes: list[Episode], horizon: int, action_frame: str = "world"
+                  ) -> torch.Tensor:
     """Every chunk ``a_t .. a_{t+H-1}`` (N, H, 10), padded past the end with the last action
-    (the robot holds its final pose)."""
+    (the robot holds its final pose); with ``action_frame="goal"`` each chunk is expressed in
+    the frame of its first step's goal ``g_t``, as the policy sees it."""
+    check_action_frame(action_frame)
     chunks = []
     for ep in episodes:
         idx = torch.clamp(torch.arange(ep.length)[:, None] + torch.arange(horizon)[None],
                           max=ep.length - 1)
-        chunks.append(ep.actions[idx])
+        chunk = ep.actions[idx]
+        if action_frame == "goal":
+            chunk = to_goal_frame(chunk, ep.goal[: ep.length])
+        chunks.append(chunk)
     return torch.cat(chunks)
 
 

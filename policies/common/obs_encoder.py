@@ -15,6 +15,7 @@ from typing import Literal
 import torch
 from torch import nn
 
+from policies.common.action_repr import to_goal_frame
 from policies.common.dataset import GOAL_DIM, PROPRIO_DIM
 from policies.common.normalize import Normalizer
 from policies.common.vision import ResNet18GN
@@ -96,10 +97,14 @@ class InstructionEncoder(nn.Module):
 
 
 class ObsEncoder(nn.Module):
-    def __init__(self, cfg: ObsConfig) -> None:
+    """``goal_frame``: the proprioceptive TCP poses enter in the goal's frame (the model acts
+    in that frame, see ``policies.common.action_repr.ACTION_FRAMES``)."""
+
+    def __init__(self, cfg: ObsConfig, goal_frame: bool = False) -> None:
         super().__init__()
         cfg.validate()
         self.cfg = cfg
+        self.goal_frame = goal_frame
         channels = 4 if cfg.use_depth else 3
         self.vision = nn.ModuleDict({
             cam: ResNet18GN(channels, cfg.vision_width, cfg.vision_feature_dim, cfg.num_keypoints)
@@ -120,11 +125,15 @@ class ObsEncoder(nn.Module):
     def fit(self, proprio: torch.Tensor, goal: torch.Tensor) -> None:
         """Statistics from ``proprio`` (N, PROPRIO_DIM) per step, or (N, history, PROPRIO_DIM)
         with the current step last, and the matching ``goal`` (N, GOAL_DIM)."""
-        self.proprio_norm.fit(proprio)
+        self.proprio_norm.fit(self._proprio_in_frame(proprio, goal))
         self.goal_norm.fit(goal)
         if self.goal_delta_norm is not None:
             current = proprio[:, -1] if proprio.dim() == 3 else proprio
             self.goal_delta_norm.fit(goal - current[:, :GOAL_DIM])
+
+    def _proprio_in_frame(self, proprio: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        # The proprio's first GOAL_DIM entries are the TCP pose (9-D); the rest stay as they are.
+        return to_goal_frame(proprio, goal) if self.goal_frame else proprio
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         feats = []
@@ -132,7 +141,10 @@ class ObsEncoder(nn.Module):
             images = batch[f"image.{cam}"]  # (B, n_obs, C, S, S)
             b, n = images.shape[:2]
             feats.append(net(images.flatten(0, 1)).reshape(b, n * net.feature_dim))
-        feats.append(self.proprio_norm.normalize(batch["proprio"]).flatten(1))
+        proprio = batch["proprio"]
+        if self.goal_frame:
+            proprio = self._proprio_in_frame(proprio, batch["goal"])
+        feats.append(self.proprio_norm.normalize(proprio).flatten(1))
         if self.instruction is None:
             feats.append(self.goal_norm.normalize(batch["goal"]))
             if self.goal_delta_norm is not None:

@@ -151,7 +151,7 @@ def train_vae(cfg, data: list[Path], run: RunConfig) -> dict:
     seed_everything(tc.seed)
     episodes = load_episodes(data, action_offset=cfg.action_offset)
     train_eps, val_eps = split_episodes(episodes, tc.val_fraction, tc.seed)
-    chunks = action_chunks(train_eps, cfg.horizon)
+    chunks = action_chunks(train_eps, cfg.horizon, cfg.action_frame)
     model = ActionVAE(cfg)
     resuming = run.resume and (Path(run.out) / "last.pt").is_file()
     augment_gen = torch.Generator().manual_seed(tc.seed + 1)
@@ -169,7 +169,7 @@ def train_vae(cfg, data: list[Path], run: RunConfig) -> dict:
     loader = DataLoader(TensorDataset(chunks), batch_size=tc.batch_size, shuffle=True,
                         generator=torch.Generator().manual_seed(tc.seed))
     result = _loop(model, loader, tc, run, "vae", config_dict(vae=cfg), None, augment)
-    held_out = action_chunks(val_eps, cfg.horizon) if val_eps else chunks
+    held_out = action_chunks(val_eps, cfg.horizon, cfg.action_frame) if val_eps else chunks
     result["reconstruction"] = reconstruction_errors(model, held_out)
     result["reconstruction_on"] = "held-out demos" if val_eps else "training demos"
     (Path(run.out) / "reconstruction.json").write_text(json.dumps(

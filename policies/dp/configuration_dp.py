@@ -20,6 +20,7 @@ from policies.common.obs_encoder import ObsConfig, cpu_obs, proprio_obs
 class DPConfig:
     horizon: int = 32
     action_offset: int = 3  # as the VAE's: action t = TCP pose of step t + offset
+    action_frame: str = "world"  # or "goal", as the VAE's
     clip_sample: float | None = 1.0  # normalized actions live in [-1, 1]
     obs: ObsConfig = field(default_factory=ObsConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)

@@ -15,7 +15,8 @@ class DiffusionPolicy(ChunkDiffusionModel):
 
     def __init__(self, cfg: DPConfig) -> None:
         super().__init__(cfg.obs, cfg.diffusion, cfg.horizon, ACTION_DIM, cfg.horizon,
-                         cfg.action_offset, clip_sample=cfg.clip_sample)
+                         cfg.action_offset, clip_sample=cfg.clip_sample,
+                         action_frame=cfg.action_frame)
         self.cfg = cfg
         self.action_norm = Normalizer(ACTION_DIM)
 

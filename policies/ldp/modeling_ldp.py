@@ -16,7 +16,8 @@ class LatentDiffusionPolicy(ChunkDiffusionModel):
 
     def __init__(self, cfg: LDPConfig, vae_cfg: VAEConfig) -> None:
         super().__init__(cfg.obs, cfg.diffusion, vae_cfg.latent_len, vae_cfg.latent_dim,
-                         vae_cfg.horizon, vae_cfg.action_offset, clip_sample=None)
+                         vae_cfg.horizon, vae_cfg.action_offset, clip_sample=None,
+                         action_frame=vae_cfg.action_frame)
         self.cfg, self.vae_cfg = cfg, vae_cfg
         self.vae = ActionVAE(vae_cfg).eval().requires_grad_(False)
         # 1 / std of the latent means over the training chunks (a scalar, as Stable Diffusion's

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-from policies.common.action_repr import ACTION_DIM
+from policies.common.action_repr import ACTION_DIM, check_action_frame
 
 
 @dataclass
@@ -35,6 +35,9 @@ class VAEConfig:
     # The action of step t is the TCP pose of step t + offset: 3 steps (0.15 s) of lead make
     # pd_ee_pose track the recorded path within a few mm on average (see docs/policies.md).
     action_offset: int = 3
+    # "world" (the paper) or "goal": chunks in the frame of the step's goal pose
+    # (policies.common.action_repr.ACTION_FRAMES); an LDP on this VAE acts in the same frame.
+    action_frame: str = "world"
     train: VAETrainConfig = field(default_factory=VAETrainConfig)
 
     def validate(self) -> None:
@@ -44,6 +47,7 @@ class VAEConfig:
         if self.horizon != self.latent_len * 2**downs:
             raise ValueError(f"horizon {self.horizon} must equal latent_len {self.latent_len} x "
                              f"2^(len(encoder_channels) - 1) = {self.latent_len * 2**downs}")
+        check_action_frame(self.action_frame)
         if min(self.l1_weight, self.l2_weight, self.kl_weight) < 0:
             raise ValueError("loss weights must be >= 0")
 

@@ -3,12 +3,15 @@ from __future__ import annotations
 import gymnasium as gym
 import h5py
 import numpy as np
+import pytest
 import torch
 from mani_skill.utils.geometry.rotation_conversions import euler_angles_to_matrix, random_rotations
 
 import fmb_tasks  # noqa: F401
 from policies.common.action_repr import (
     actions_to_pd_ee_pose,
+    check_action_frame,
+    from_goal_frame,
     matrix_to_rot6d,
     pd_ee_pose_to_actions,
     pose_to_9d,
@@ -16,6 +19,7 @@ from policies.common.action_repr import (
     rot6d_to_matrix,
     rotation_angle_deg,
     tcp_to_actions,
+    to_goal_frame,
 )
 
 
@@ -102,3 +106,27 @@ def test_rigid_augment_moves_chunks_rigidly_and_keeps_the_gripper():
     shift = moved[:, 0, :3] - chunk[:, 0, :3]
     assert shift.abs().max() <= 0.05 + 1e-6 and shift.abs().max() > 0.02
     assert not torch.allclose(r, r2, atol=1e-3)
+
+
+def _random_poses(n: int) -> torch.Tensor:
+    quat = torch.nn.functional.normalize(torch.randn(n, 4), dim=-1)
+    return torch.cat([torch.rand(n, 3) - 0.5, quat], dim=-1)
+
+
+def test_goal_frame_round_trip_and_the_goal_maps_to_the_identity():
+    torch.manual_seed(0)
+    goal = tcp_to_actions(_random_poses(5), torch.ones(5))[:, :9]
+    poses = tcp_to_actions(_random_poses(5 * 7).reshape(5, 7, 7), torch.zeros(5, 7))
+    local = to_goal_frame(poses, goal)  # a (B, 9) goal applies to every step of (B, T, 10)
+    torch.testing.assert_close(from_goal_frame(local, goal), poses, atol=1e-5, rtol=0)
+    torch.testing.assert_close(local[..., 9], poses[..., 9])  # the gripper is not a pose
+    at_goal = to_goal_frame(goal, goal)
+    torch.testing.assert_close(at_goal[:, :3], torch.zeros(5, 3), atol=1e-6, rtol=0)
+    torch.testing.assert_close(rot6d_to_matrix(at_goal[:, 3:9]), torch.eye(3).expand(5, 3, 3),
+                               atol=1e-5, rtol=0)
+    # Rigid: distances between poses are kept.
+    torch.testing.assert_close((local[:, 1:, :3] - local[:, :-1, :3]).norm(dim=-1),
+                               (poses[:, 1:, :3] - poses[:, :-1, :3]).norm(dim=-1),
+                               atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match=r"valid: \['world', 'goal'\]"):
+        check_action_frame("base")

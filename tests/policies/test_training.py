@@ -119,3 +119,39 @@ def test_checkpoint_runs_through_make_policy_in_the_env(episodes, tmp_path):
     finally:
         env.close()
     assert build_model(read_checkpoint(path)).latent_scale > 0
+
+
+def test_goal_frame_model_trains_in_the_goal_frame_and_acts_in_the_world(episodes):
+    """A goal-frame LDP learns chunks relative to the goal and returns world-frame actions: the
+    training targets it encodes are the dataset's world chunks moved into the goal frame, and a
+    chunk it predicts for a goal moved by 10 cm lands near the moved goal, not the old one."""
+    from dataclasses import replace
+
+    from policies.common.action_repr import to_goal_frame
+
+    torch.manual_seed(0)
+    vae_cfg = vae_config(action_frame="goal")
+    model = LatentDiffusionPolicy(ldp_config(), vae_cfg)
+    goal_chunks = action_chunks(episodes, 32, "goal")
+    world_chunks = action_chunks(episodes, 32)
+    goals = torch.cat([ep.goal[: ep.length] for ep in episodes])
+    torch.testing.assert_close(goal_chunks, to_goal_frame(world_chunks, goals))
+    # The first grasp-phase chunks end at the grasp pose: near the goal frame's origin.
+    assert goal_chunks[0, -1, :3].norm() < world_chunks[0, -1, :3].norm()
+    model.vae.action_norm.fit(goal_chunks)
+    model.fit(episodes)
+    data = ChunkDataset(episodes, model.horizon, OBS.n_obs_steps, OBS.proprio_history)
+    batch = torch.utils.data.default_collate([data[0]])
+    moved = dict(batch, goal=batch["goal"].clone())
+    moved["goal"][:, :3] += torch.tensor([0.1, 0.0, 0.0])
+    gen = torch.Generator().manual_seed(0)
+    chunk = model.predict_chunk(batch, generator=gen)
+    chunk_moved = model.predict_chunk(moved, generator=torch.Generator().manual_seed(0))
+    assert chunk.shape == (1, 32, 10)
+    # Same latent noise, goal moved: the decoded chunk is carried along (up to what the
+    # untrained network makes of the changed conditioning).
+    shift = (chunk_moved[..., :3] - chunk[..., :3]).mean(dim=1)
+    assert 0.05 < shift[0, 0] < 0.15
+    with pytest.raises(ValueError, match="goal_source 'keyframe'"):
+        LatentDiffusionPolicy(replace(ldp_config(), obs=replace(OBS, goal_source="instruction")),
+                              vae_cfg)

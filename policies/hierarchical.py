@@ -16,6 +16,10 @@ command line like any other checkpoint:
     python -m scripts.make_hierarchical --keyframe runs/keyframe/last.pt \\
         --low-level runs/ldp/last.pt --out runs/hier_ldp.pt
     python -m scripts.eval --policy runs/hier_ldp.pt --obs-mode rgbd
+
+Exported (``scripts/export_policy.py``), the same system is one pretrained folder: a
+``config.json`` holding the spec, with ``keyframe/`` and ``low_level/`` pretrained folders
+beside it (each ``config.json`` + ``model.safetensors``).
 """
 
 from __future__ import annotations
@@ -29,12 +33,17 @@ import torch
 
 from policies.base import Policy
 from policies.chunk_policy import ChunkPolicy, load_chunk_policy
-from policies.common.checkpoint import checkpoint_type, load_file
+from policies.common.checkpoint import (
+    checkpoint_config,
+    checkpoint_type,
+    is_pretrained_folder,
+    read_pretrained_config,
+)
 from policies.common.config import check_execution_overrides
 
 SPEC_TYPE = "hierarchical"
 SPEC_KEYS = ("policy_type", "keyframe", "low_level")  # required
-SPEC_OPTIONAL_KEYS = ("execution",)
+SPEC_OPTIONAL_KEYS = ("execution", "format", "manifest")
 PHASE_NAMES = ("before_grasp", "after_grasp")  # index = phase id: 0 -> grasp, 1 -> place
 LOW_LEVEL_TYPES = ("ldp", "dp")
 
@@ -126,7 +135,7 @@ def _check_parts(keyframe: Path, low_level: Path) -> None:
     """Fail early, with what would be valid, if the two files are not a keyframe checkpoint
     and a pose-conditioned LDP/DP checkpoint."""
     for role, path in (("keyframe", keyframe), ("low_level", low_level)):
-        if not Path(path).is_file():
+        if not Path(path).exists():
             raise FileNotFoundError(f"{role} checkpoint {path} does not exist")
     kind = checkpoint_type(keyframe)
     if kind != "keyframe":
@@ -137,8 +146,7 @@ def _check_parts(keyframe: Path, low_level: Path) -> None:
     if kind not in LOW_LEVEL_TYPES:
         raise ValueError(f"low_level checkpoint {low_level} holds policy type {kind!r}; valid "
                          f"low levels: {list(LOW_LEVEL_TYPES)}")
-    config = load_file(low_level, mmap=True)["config"]
-    source = _low_level_goal_source(config)
+    source = _low_level_goal_source(checkpoint_config(low_level))
     if source != "keyframe":
         raise ValueError(f"low_level checkpoint {low_level} is conditioned on {source!r} "
                          f"(an LDP-only baseline, run it on its own); the hierarchy needs "
@@ -163,14 +171,20 @@ def save_hierarchical_spec(path: str | Path, keyframe: str | Path, low_level: st
 
 
 def read_hierarchical_spec(path: str | Path) -> dict[str, Any]:
-    """The spec with its checkpoint paths resolved (relative ones against the spec's folder)."""
+    """The spec with its checkpoint paths resolved (relative ones against the spec file's
+    folder, or against the pretrained folder itself)."""
     path = Path(path)
-    try:
-        # Plain strings, bools and numbers: nothing in a spec needs unpickling code.
-        spec = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError) as err:
-        raise ValueError(f"{path} is not a hierarchical spec file ({err.__class__.__name__}); "
-                         f"write one with python -m scripts.make_hierarchical") from err
+    if is_pretrained_folder(path):
+        spec, base = read_pretrained_config(path), path
+    else:
+        base = path.parent
+        try:
+            # Plain strings, bools and numbers: nothing in a spec needs unpickling code.
+            spec = torch.load(path, map_location="cpu", weights_only=True)
+        except (RuntimeError, EOFError, pickle.UnpicklingError) as err:
+            raise ValueError(f"{path} is not a hierarchical spec file "
+                             f"({err.__class__.__name__}); write one with python -m "
+                             f"scripts.make_hierarchical") from err
     required = ", ".join(SPEC_KEYS)
     if not isinstance(spec, dict) or spec.get("policy_type") != SPEC_TYPE:
         kind = spec.get("policy_type") if isinstance(spec, dict) else type(spec).__name__
@@ -192,7 +206,7 @@ def read_hierarchical_spec(path: str | Path) -> dict[str, Any]:
         if not isinstance(spec[key], str | Path):
             raise ValueError(f"spec {path}: {key!r} must be a checkpoint path, got "
                              f"{type(spec[key]).__name__}")
-        resolved[key] = path.parent / spec[key]  # an absolute path stays absolute
+        resolved[key] = base / spec[key]  # an absolute path stays absolute
     return {"policy_type": SPEC_TYPE, **resolved, "execution": execution}
 
 

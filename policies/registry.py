@@ -35,7 +35,8 @@ def make_policy(name_or_checkpoint: str, **kwargs: Any) -> Policy:
     overrides). A registered policy gets ``kwargs`` as constructor arguments.
     A "hierarchical" spec file (``scripts/make_hierarchical.py``) loads the keyframe policy
     and its low level as :class:`policies.hierarchical.HierarchicalPolicy`; ``kwargs`` are
-    execution overrides on top of the spec's.
+    execution overrides on top of the spec's. A pretrained folder (``config.json`` +
+    ``model.safetensors``, ``scripts/export_policy.py``) of any of these loads the same way.
     """
     if name_or_checkpoint in POLICIES:
         try:
@@ -45,7 +46,7 @@ def make_policy(name_or_checkpoint: str, **kwargs: Any) -> Policy:
                              f"{sorted(kwargs)}: {err}") from err
     path = Path(name_or_checkpoint)
     if path.suffix in (".pt", ".ckpt") or path.exists():
-        if not path.is_file():
+        if not path.exists():
             raise FileNotFoundError(f"checkpoint {path} does not exist")
         from policies.common.checkpoint import checkpoint_type
 

@@ -18,6 +18,7 @@ BAD_CALLS = {
     "train_keyframe.py": ["--data", "/nonexistent"],
     "make_hierarchical.py": ["--keyframe", "/x.pt", "--low-level", "/y.pt", "--out", "/z.pt"],
     "main_job.py": ["--splits", "test"],
+    "export_policy.py": ["--checkpoint", "/nonexistent.pt", "--out", "/tmp/fmb-x"],
 }
 
 

@@ -1,13 +1,20 @@
-"""Checkpoints: one file per model with ``policy_type``, its config (and the VAE's for an LDP),
-the weights (EMA weights as ``ema`` when trained with EMA; those are used for inference),
-the normalizers (buffers of the model) and the optimizer state for resuming.
+"""Checkpoints in two layouts.
 
-Files hold tensors and plain containers only and are read with ``torch.load(weights_only=
-True)`` (``load_file``): a checkpoint that someone shares cannot run code on the machine that
-loads it, and a truncated or corrupt file is one clear error naming it."""
+- **Training checkpoints** (``last.pt``): one file per model with ``policy_type``, its config
+  (and the VAE's for an LDP), the weights (EMA weights as ``ema`` when trained with EMA; those
+  are used for inference), the normalizers (buffers of the model) and the optimizer state for
+  resuming. They hold tensors and plain containers only and are read with
+  ``torch.load(weights_only=True)`` (``load_file``).
+- **Pretrained folders** (LeRobot's layout, for sharing and evaluating): ``config.json``
+  (``policy_type``, the config) and ``model.safetensors`` (the inference weights, EMA ones when
+  trained with EMA). ``scripts/export_policy.py`` writes them from a training checkpoint.
+
+Neither can run code on the machine that loads it, and a truncated or corrupt file is one
+clear error naming it."""
 
 from __future__ import annotations
 
+import json
 import pickle
 import zipfile
 from dataclasses import asdict
@@ -18,6 +25,71 @@ import torch
 from torch import nn
 
 POLICY_TYPES = ("vae", "ldp", "dp")
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+PRETRAINED_FORMAT = 1
+
+
+def is_pretrained_folder(path: Path) -> bool:
+    return Path(path).is_dir()
+
+
+def save_pretrained(folder: Path, policy_type: str, config: dict[str, Any],
+                    weights: dict[str, torch.Tensor] | None = None, **meta: Any) -> Path:
+    """Write ``folder/config.json`` (and ``folder/model.safetensors`` when ``weights`` are
+    given; a hierarchical folder holds only the config that names its two parts)."""
+    from safetensors.torch import save_file
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    if weights is not None:
+        # safetensors refuses tensors that share memory: store each as its own copy.
+        tensors = {k: v.detach().cpu().contiguous().clone() for k, v in weights.items()}
+        tmp = folder / (WEIGHTS_FILE + ".tmp")
+        save_file(tensors, str(tmp), metadata={"policy_type": policy_type})
+        tmp.replace(folder / WEIGHTS_FILE)
+    text = json.dumps({"policy_type": policy_type, "format": PRETRAINED_FORMAT,
+                       "config": config, **meta}, indent=2)
+    tmp = folder / (CONFIG_FILE + ".tmp")
+    tmp.write_text(text + "\n")
+    tmp.replace(folder / CONFIG_FILE)
+    return folder
+
+
+def read_pretrained_config(folder: Path) -> dict[str, Any]:
+    folder = Path(folder)
+    path = folder / CONFIG_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{folder} is not a pretrained model folder: no {CONFIG_FILE} "
+                                f"(write one with python scripts/export_policy.py)")
+    try:
+        config = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path} is corrupt ({error.__class__.__name__}: "
+                         f"{str(error)[:120]}); export the model again") from None
+    if not isinstance(config, dict) or "policy_type" not in config:
+        raise ValueError(f"{path} has no 'policy_type'; export the model again")
+    return config
+
+
+def read_pretrained(folder: Path) -> dict[str, Any]:
+    """A pretrained folder as the dict a training checkpoint reads as (``policy_type``,
+    ``config``, ``model`` weights), so the same builders take either."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file as load_safetensors
+
+    folder = Path(folder)
+    config = read_pretrained_config(folder)
+    weights = folder / WEIGHTS_FILE
+    if not weights.is_file():
+        raise FileNotFoundError(f"{folder} has no {WEIGHTS_FILE} (export the model again with "
+                                f"python scripts/export_policy.py)")
+    try:
+        tensors = load_safetensors(str(weights))
+    except (SafetensorError, OSError) as error:
+        raise ValueError(f"{weights} is corrupt or truncated ({str(error)[:160]}); export the "
+                         f"model again") from None
+    return {**config, "model": tensors}
 
 
 def save_checkpoint(path: Path, model: nn.Module, policy_type: str, config: dict[str, Any],
@@ -50,14 +122,25 @@ def load_file(path: Path, mmap: bool = False) -> Any:
 
 def checkpoint_type(path: Path) -> str | None:
     """The ``policy_type`` a file declares (None if it declares none), read cheaply: the
-    tensors are memory-mapped, not loaded, so callers can dispatch before the real load."""
+    tensors are memory-mapped, not loaded, so callers can dispatch before the real load; a
+    pretrained folder's is read from its config.json."""
+    if is_pretrained_folder(path):
+        return read_pretrained_config(path).get("policy_type")
     ckpt = load_file(Path(path), mmap=True)
     return ckpt.get("policy_type") if isinstance(ckpt, dict) else None
 
 
+def checkpoint_config(path: Path) -> dict[str, Any]:
+    """The stored config of a checkpoint file or pretrained folder (tensors not loaded)."""
+    if is_pretrained_folder(path):
+        return read_pretrained_config(path).get("config", {})
+    return load_file(Path(path), mmap=True).get("config", {})
+
+
 def read_checkpoint(path: Path) -> dict[str, Any]:
+    """A training checkpoint file or a pretrained folder of an LDP, DP or VAE."""
     path = Path(path)
-    ckpt = load_file(path)
+    ckpt = read_pretrained(path) if is_pretrained_folder(path) else load_file(path)
     if not isinstance(ckpt, dict) or ckpt.get("policy_type") not in POLICY_TYPES:
         kind = ckpt.get("policy_type") if isinstance(ckpt, dict) else type(ckpt).__name__
         raise ValueError(f"checkpoint {path} holds policy type {kind!r}; valid: "
@@ -90,9 +173,12 @@ def build_model(ckpt: dict[str, Any], use_ema: bool = True) -> nn.Module:
         from policies.dp.modeling_dp import DiffusionPolicy
 
         model = DiffusionPolicy(from_dict(DPConfig, config["policy"]))
-    weights = ckpt["ema"]["model"] if use_ema and ckpt.get("ema") else ckpt["model"]
-    model.load_state_dict(weights)
+    model.load_state_dict(inference_weights(ckpt, use_ema))
     return model.eval()
+
+
+def inference_weights(ckpt: dict[str, Any], use_ema: bool = True) -> dict[str, torch.Tensor]:
+    return ckpt["ema"]["model"] if use_ema and ckpt.get("ema") else ckpt["model"]
 
 
 def config_dict(**configs: Any) -> dict[str, Any]:

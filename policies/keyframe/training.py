@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from policies.common.checkpoint import load_file
+from policies.common.checkpoint import is_pretrained_folder, load_file, read_pretrained
 from policies.keyframe.configuration_keyframe import KeyframeConfig
 from policies.keyframe.dataset import KeyframeSample, collate
 from policies.keyframe.modeling_keyframe import KeyframePolicy
@@ -66,7 +66,8 @@ def save_checkpoint(path: str | Path, model: KeyframePolicy,
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"
                     ) -> tuple[KeyframePolicy, dict[str, Any]]:
-    checkpoint = load_file(Path(path))
+    path = Path(path)
+    checkpoint = read_pretrained(path) if is_pretrained_folder(path) else load_file(path)
     kind = checkpoint.get("policy_type") if isinstance(checkpoint, dict) else None
     if kind != POLICY_TYPE:
         raise ValueError(f"{path} holds policy type {kind!r}, not {POLICY_TYPE!r}")

@@ -307,3 +307,35 @@ def test_ldp_only_trains_with_the_cli_flag(demo_file, episodes, tmp_path, train_
     losses = [json.loads(line)["train/loss"]
               for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert len(losses) == 2 and all(math.isfinite(v) for v in losses)
+
+
+def test_exported_hierarchy_loads_from_safetensors_and_acts_the_same(checkpoints, env, tmp_path):
+    """A hierarchical spec exported to one pretrained folder (config.json + model.safetensors
+    per part) runs through make_policy and gives the .pt files' actions; a corrupt weights
+    file is one clear error naming it."""
+    from policies.common.checkpoint import WEIGHTS_FILE
+    from policies.export import export_pretrained
+
+    out = export_pretrained(checkpoints["spec"], tmp_path / "model",
+                            manifest={"data": "tiny test demo"})
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "keyframe", "low_level"]
+    assert (out / "low_level" / WEIGHTS_FILE).is_file()
+    assert not list(out.rglob("*.pt"))
+    actions = []
+    for path in (checkpoints["spec"], out):
+        policy = make_policy(str(path))
+        assert isinstance(policy, HierarchicalPolicy)
+        assert not policy.low_level.execution.ensemble  # the spec's overrides travel along
+        policy.reset(env)
+        actions.append(torch.cat([policy.act(env.obs(step), step) for step in range(3)]))
+    torch.testing.assert_close(actions[0], actions[1])
+    # A standalone low level exports and loads the same way.
+    low = export_pretrained(checkpoints["ldp"], tmp_path / "ldp")
+    assert make_policy(str(low)).model.policy_type == "ldp"
+    weights = low / WEIGHTS_FILE
+    weights.write_bytes(weights.read_bytes()[:100])
+    with pytest.raises(ValueError, match=f"{WEIGHTS_FILE} is corrupt or truncated"):
+        make_policy(str(low))
+    (low / WEIGHTS_FILE).unlink()
+    with pytest.raises(FileNotFoundError, match="export_policy"):
+        make_policy(str(low))

@@ -11,9 +11,10 @@ Design (why it looks like this):
 * Two ways to run the neighbour sums (``pair_loops``).  On CPU ("half", the default there) a
   whole step is one serial Taichi launch and each pair is evaluated once: rows run in cell order
   and scatter the mirrored term of every pair into the later particle's partial sum (see
-  ``half_pair_passes``).  On this 2-core VM a parallel loop costs 40-50 us to hand to Taichi's
-  thread pool and a launch from Python ~0.1 ms, as much as a whole pair pass over 2k particles,
-  so one thread without them beats two with them (1.5-1.6x at 2k particles, side by side).
+  ``half_pair_passes``).  On a CPU, handing a parallel loop to Taichi's thread pool and
+  launching a kernel from Python each cost about as much as a whole pair pass over a few
+  thousand particles, so one thread without them beats several with them
+  (``benchmarks/bench_fluid.py`` measures the two side by side).
   On CUDA ("full") one substep is one kernel of parallel loops (predict, grid counting sort,
   candidate lists, neighbour lists + first lambda, lambda/delta iterations with the velocity
   update fused into the last delta pass, XSPH) and every particle sums all its neighbours.
@@ -1170,8 +1171,8 @@ class PBFFluid:
         self._mark_rebuild(idx.astype(np.int32))
 
     # ================================================================== per-step small kernels
-    # On CPU a parallel loop costs ~45 us to hand to Taichi's thread pool on this VM (measured),
-    # more than these loops' work for a few envs: they run serially on the calling thread then.
+    # On CPU, handing a parallel loop to Taichi's thread pool costs more than these loops' work
+    # for a few envs: they run serially on the calling thread then.
     @ti.kernel
     def _upload_poses(self, poses: ti.types.ndarray(dtype=ti.f32, ndim=4)):
         self.upload_poses_body(poses)

@@ -1,6 +1,6 @@
 """A render-light copy of ManiSkill's Panda with the wrist camera (``panda_wristcam``).
 
-SAPIEN renders on this machine with Mesa's CPU Vulkan driver, where the cost of a picture
+Without a GPU, SAPIEN renders with Mesa's CPU Vulkan driver, where the cost of a picture
 grows with the triangles in view, not with the pixels. The wrist camera's visual mesh
 (``realsense2_description/meshes/d415.stl``) alone has 425k triangles, three times the whole
 arm, and the arm's links another 150k. At the 128x128 sensor resolution one pixel covers

@@ -269,13 +269,13 @@ class CupTransportEnv(BaseEnv):
                              self.scene_builder.fill_heights)
         # A reset to saved env states skips _initialize_episode; keep the per-episode tensors
         # consistent with the scene that was just built in that case too.
-        self._refresh_pose_tensors()
+        self._refresh_episode_tensors()
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
         for env, config in self._pending_configs.items():
             self.episode_configs[env] = config
         self._pending_configs = {}
-        self._refresh_pose_tensors()
+        self._refresh_episode_tensors()
         idx = env_idx.cpu().tolist()
         with torch.device(self.device):
             self.scene_builder.initialize([self.episode_configs[i] for i in idx])
@@ -296,8 +296,9 @@ class CupTransportEnv(BaseEnv):
             self.liquid.reset(poses, idx,
                               np.array([self.scene_builder.fill_heights[i] for i in idx]))
 
-    def _refresh_pose_tensors(self) -> None:
-        """Per-episode values that may change without a rebuild (cup and platform poses)."""
+    def _refresh_episode_tensors(self) -> None:
+        """Per-episode task values that may change without a scene rebuild: the goal position
+        (platform centre and height), the fill fraction and the instruction tokens."""
         with torch.device(self.device):
             self.goal_pos = torch.tensor(
                 [[*c.platform_center_xy, c.platform_height] for c in self.episode_configs],

@@ -1,7 +1,7 @@
 """Adapter between the task and the standalone ``fluid`` library.
 
 The task owns one ``fluid.PBFFluid`` for the env's lifetime: Taichi compiles its kernels per
-instance (10-20 s on this CPU), so a scene rebuild swaps the cups in with ``set_cavities``
+instance (seconds on a CPU), so a scene rebuild swaps the cups in with ``set_cavities``
 instead of building a new solver. Capacities are sized for the largest cup any split can
 draw, at the highest fill level.
 """
@@ -28,23 +28,28 @@ def cavity_of(asset: CupAsset) -> fluid.CupCavity:
                                         wall_thickness=asset.params.wall_thickness)
 
 
+@lru_cache(maxsize=1)
+def _every_cup() -> tuple[CupAsset, ...]:
+    """Every cup any split can draw, built once per process."""
+    return tuple(build_cup_asset(params) for distribution in ("train", "ood")
+                 for _, params in cup_instances(distribution))
+
+
 @lru_cache(maxsize=8)
 def _capacities(spacing: float) -> tuple[int, int]:
     """Particles per env and profile points needed by the largest cup of every split."""
     particles, points = 0, 0
-    for distribution in ("train", "ood"):
-        for _, params in cup_instances(distribution):
-            asset = build_cup_asset(params)
-            cavity = cavity_of(asset)
-            fill = FILL_FRACTION_RANGE[1] * float(asset.cavity_heights[-1])
-            try:
-                count = len(cavity.lattice_fill(fill, spacing))
-            except ValueError:
-                # At a coarse spacing the wall margins eat volume and this cup cannot hold the
-                # highest fill; an episode with it raises at reset, so size for the rest.
-                count = 0
-            particles = max(particles, count)
-            points = max(points, len(cavity.inner_polyline()))
+    for asset in _every_cup():
+        cavity = cavity_of(asset)
+        fill = FILL_FRACTION_RANGE[1] * float(asset.cavity_heights[-1])
+        try:
+            count = len(cavity.lattice_fill(fill, spacing))
+        except ValueError:
+            # At a coarse spacing the wall margins eat volume and this cup cannot hold the
+            # highest fill; an episode with it raises at reset, so size for the rest.
+            count = 0
+        particles = max(particles, count)
+        points = max(points, len(cavity.inner_polyline()))
     return particles, points
 
 
@@ -54,8 +59,7 @@ class CupLiquid:
     def __init__(self, num_envs: int, particle_spacing: float, device: str,
                  sleep_after: float | None = None) -> None:
         particles, points = _capacities(particle_spacing)
-        largest = max((build_cup_asset(p) for d in ("train", "ood") for _, p in cup_instances(d)),
-                      key=lambda a: a.cavity_volume)
+        largest = max(_every_cup(), key=lambda a: a.cavity_volume)
         self.sim = fluid.PBFFluid(
             cavity_of(largest), num_envs=num_envs,
             fill_height=0.5 * float(largest.cavity_heights[-1]),

@@ -3,7 +3,7 @@ ones, matching the LDP presets except for what is diffused."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from policies.common.config import (
     DiffusionConfig,
@@ -36,9 +36,3 @@ DP_PRESETS: dict[str, DPConfig] = {
     # Trains in minutes on a CPU core, and a run needs no rendering (obs_mode state_dict).
     "proprio": DPConfig(obs=proprio_obs(), diffusion=small_diffusion(), train=proprio_train()),
 }
-
-
-def dp_preset(name: str, **overrides) -> DPConfig:
-    if name not in DP_PRESETS:
-        raise ValueError(f"unknown DP preset {name!r}; valid: {list(DP_PRESETS)}")
-    return replace(DP_PRESETS[name], **overrides)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from policies.common.config import (
     DiffusionConfig,
@@ -37,9 +37,3 @@ LDP_PRESETS: dict[str, LDPConfig] = {
     # Trains in minutes on a CPU core, and a run needs no rendering (obs_mode state_dict).
     "proprio": LDPConfig(obs=proprio_obs(), diffusion=small_diffusion(), train=proprio_train()),
 }
-
-
-def ldp_preset(name: str, **overrides) -> LDPConfig:
-    if name not in LDP_PRESETS:
-        raise ValueError(f"unknown LDP preset {name!r}; valid: {list(LDP_PRESETS)}")
-    return replace(LDP_PRESETS[name], **overrides)

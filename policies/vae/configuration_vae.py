@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from policies.common.action_repr import ACTION_DIM, check_action_frame
 
@@ -59,9 +59,3 @@ VAE_PRESETS: dict[str, VAEConfig] = {
     "cpu": VAEConfig(encoder_channels=(32, 64, 128), decoder_hidden=(256, 256),
                      train=VAETrainConfig(epochs=150, augment_shift=0.08, augment_yaw_deg=90.0)),
 }
-
-
-def vae_preset(name: str, **overrides) -> VAEConfig:
-    if name not in VAE_PRESETS:
-        raise ValueError(f"unknown VAE preset {name!r}; valid: {list(VAE_PRESETS)}")
-    return replace(VAE_PRESETS[name], **overrides)

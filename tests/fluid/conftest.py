@@ -13,7 +13,7 @@ import fluid
 
 RADIUS = 0.035  # m, inner radius of the test cup
 RIM = 0.10  # m, inner height
-SPACING = 0.005  # m: 7 particles across the radius, coarse enough to stay fast on 2 cores
+SPACING = 0.005  # m: 7 particles across the radius, coarse enough to keep the suite fast
 FILL = 0.05  # m
 DT = 0.01  # s, control step used by the tests
 

@@ -40,9 +40,8 @@ def torch_threads(n: int):
 
 @pytest.fixture(autouse=True)
 def one_torch_thread():
-    # On the shared 2-core CI machine, torch's second intra-op thread competes with the
-    # renderer's and other jobs' threads: the tiny models' steps run several times faster
-    # with one.
+    # On a machine with few cores, torch's extra intra-op threads compete with the renderer's
+    # and other jobs' threads: the tiny models' steps run several times faster with one.
     with torch_threads(1):
         yield
 

@@ -125,10 +125,6 @@ def test_checkpoint_round_trip_gives_identical_actions(kind, tmp_path):
 
 
 def test_bad_configs_name_the_choices():
-    from policies.ldp.configuration_ldp import ldp_preset
-
-    with pytest.raises(ValueError, match="paper"):
-        ldp_preset("gpu")
     with pytest.raises(ValueError, match="divisible|latent_len"):
         ActionVAE(vae_config(horizon=30))
 

@@ -71,10 +71,10 @@ class EpisodeOutcome:
     steps: int
     cup_instance: str = ""
     video: str | None = None
-    # How far a failed trial got (None in logs written before these were recorded): the cup
-    # was grasped at some step; the cup rests on the platform at the end, upright or not.
-    grasped: bool | None = None
-    placed: bool | None = None
+    # How far a failed trial got: the cup was grasped at some step; the cup rests on the
+    # platform at the end, upright or not.
+    grasped: bool = False
+    placed: bool = False
 
     @property
     def key(self) -> tuple[str, int, int]:
@@ -164,8 +164,7 @@ def aggregate(outcomes: list[EpisodeOutcome]) -> dict[str, Any]:
             for key in METRIC_KEYS:
                 entry[key] = float(np.mean([getattr(o, key) for o in wins])) if wins else math.nan
             for key, flag in (("grasp_rate", "grasped"), ("place_rate", "placed")):
-                known = [getattr(o, flag) for o in trials if getattr(o, flag) is not None]
-                entry[key] = 100.0 * sum(known) / len(known) if known else math.nan
+                entry[key] = 100.0 * sum(getattr(o, flag) for o in trials) / len(trials)
             per_seed[seed] = entry
         summary = {}
         for key in ("success_rate", "grasp_rate", "place_rate", *METRIC_KEYS):
@@ -186,9 +185,9 @@ def failure_mode(record: dict[str, Any]) -> str:
     """The first of ``FAILURE_MODES`` that describes a trial (a dict of ``EpisodeOutcome``)."""
     if record["success"]:
         return FAILURE_MODES[0]
-    if not record.get("grasped"):
+    if not record["grasped"]:
         return FAILURE_MODES[1] if record["max_tilt_deg"] > KNOCKED_OVER_DEG else FAILURE_MODES[2]
-    if not record.get("placed"):
+    if not record["placed"]:
         return FAILURE_MODES[3]
     return FAILURE_MODES[4] if record["spill_fraction"] >= 0.05 else FAILURE_MODES[5]
 

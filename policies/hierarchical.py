@@ -127,8 +127,7 @@ class HierarchicalPolicy(Policy):
 # -- spec files ---------------------------------------------------------------------------
 
 def _low_level_goal_source(ckpt_config: dict[str, Any]) -> str:
-    # Checkpoints from before the goal_source option are pose-conditioned.
-    return ckpt_config.get("policy", {}).get("obs", {}).get("goal_source", "keyframe")
+    return ckpt_config["policy"]["obs"]["goal_source"]
 
 
 def _check_parts(keyframe: Path, low_level: Path) -> None:

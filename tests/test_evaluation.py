@@ -57,13 +57,13 @@ def test_grasp_and_place_rates_count_all_trials():
                                spill_fraction=0.0, orientation_error=0.0, max_tilt_deg=0.0,
                                trajectory_smoothness=0.0, steps=10, grasped=g, placed=p)
                 for i, (g, p) in enumerate(flags)]
-    outcomes.append(_outcome("ood_scene", 0, 0, False))  # an old log line: no flags
+    outcomes.append(_outcome("ood_scene", 0, 0, False))  # flags default to False
     result = aggregate(outcomes)
     seed0 = result["in_domain"]["per_seed"][0]
     assert seed0["grasp_rate"] == pytest.approx(200 / 3)
     assert seed0["place_rate"] == pytest.approx(100 / 3)
     assert result["in_domain"]["summary"]["grasp_rate"]["mean"] == pytest.approx(200 / 3)
-    assert math.isnan(result["ood_scene"]["summary"]["grasp_rate"]["mean"])
+    assert result["ood_scene"]["summary"]["grasp_rate"]["mean"] == 0.0
 
 
 def test_policy_lookup_errors_name_the_choices(tmp_path):

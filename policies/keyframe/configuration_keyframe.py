@@ -121,8 +121,6 @@ class KeyframeConfig:
         unknown = sorted(set(data) - names)
         if unknown:
             raise ValueError(f"unknown keyframe config fields {unknown}; valid: {sorted(names)}")
-        # Checkpoints written before the rot6d head existed were trained with bins.
-        data = {"rotation_head": "bins", **data}
         # JSON / torch.save round trips turn tuples into lists; the dataclass is frozen and
         # hashable only with tuples.
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from fmb_tasks import ENV_ID
+from fmb_tasks.contact_sheet import snapshot_steps, thumbnail, write_strip
 from fmb_tasks.episode import recorded, run_episode
 from fmb_tasks.jobs import JsonlLog, run_jobs
 from fmb_tasks.splits import EVAL_SPLITS, check_split, num_configs
@@ -75,6 +76,7 @@ class EpisodeOutcome:
     # platform at the end, upright or not.
     grasped: bool = False
     placed: bool = False
+    frames: str | None = None  # PNG strip of snapshots, kept for failed trials
 
     @property
     def key(self) -> tuple[str, int, int]:
@@ -89,6 +91,8 @@ class _Job:
     config_index: int
     make_policy: Callable[..., Any]
     video_dir: str | None = None
+    frames_dir: str | None = None  # keep snapshots of a failed trial here
+    failure_frames: int = 0
 
 
 _WORKER_ENV: dict[str, Any] = {}  # this process's env, kept between trials
@@ -123,7 +127,16 @@ def run_trial(job: _Job) -> EpisodeOutcome:
     # judged at its end, as ManiSkill's evaluation does.
     episode = dict(max_steps=settings.max_steps, reset_kwargs=reset_kwargs,
                    stop_on_termination=not settings.ignore_terminations)
-    video = None
+    video = frames = None
+    snapshots: list[np.ndarray] = []
+    on_step = None
+    if job.failure_frames and not job.video_dir:
+        kwargs["render_mode"] = "rgb_array"
+        steps = set(snapshot_steps(settings.max_steps, job.failure_frames))
+
+        def on_step(step: int, *_: Any) -> None:
+            if step in steps:
+                snapshots.append(thumbnail(env.render()))
     if job.video_dir:
         env = gym.make(ENV_ID, render_mode="rgb_array", **kwargs)
         with recorded(env, Path(job.video_dir), name, trajectory=False, video=True,
@@ -134,14 +147,16 @@ def run_trial(job: _Job) -> EpisodeOutcome:
         video = str(target) if target.exists() else None
     else:
         env = _worker_env(kwargs)
-        run = run_episode(env, policy, **episode)
+        run = run_episode(env, policy, on_step=on_step, **episode)
         config = env.unwrapped.episode_configs[0]
+        if snapshots and not run.success:
+            frames = str(write_strip(snapshots, Path(job.frames_dir) / f"{name}.png"))
     return EpisodeOutcome(
         split=job.split, seed=job.seed, config_index=job.config_index, success=run.success,
         spill_fraction=run.spill_fraction, orientation_error=run.orientation_error,
         max_tilt_deg=run.max_tilt_deg, trajectory_smoothness=run.trajectory_smoothness,
         steps=run.steps, cup_instance=config.cup_instance, video=video,
-        grasped=run.ever_grasped, placed=run.placed)
+        grasped=run.ever_grasped, placed=run.placed, frames=frames)
 
 
 def aggregate(outcomes: list[EpisodeOutcome]) -> dict[str, Any]:
@@ -232,8 +247,11 @@ def _outcome_key(record: dict[str, Any]) -> tuple[str, int, int]:
 
 
 def evaluate(settings: EvalSettings, out: Path, make_policy: Callable[..., Any],
-             num_workers: int = 1, videos_per_split: int = 2) -> dict[str, Any]:
+             num_workers: int = 1, videos_per_split: int = 2,
+             failure_frames: int = 6) -> dict[str, Any]:
     """Run (or resume) the evaluation and write results.json, table.md and episodes.csv.
+    Trials without a video that fail keep ``failure_frames`` snapshots of the human camera
+    (``out/frames/*.png``, for ``scripts/failure_report.py --contact-sheet``; 0 = none).
 
     ``make_policy(settings.policy, **settings.policy_options)`` builds the policy in each
     worker (``policies.registry.make_policy``); it must be a module-level function, so that
@@ -259,7 +277,8 @@ def evaluate(settings: EvalSettings, out: Path, make_policy: Callable[..., Any],
                     continue
                 video = (str(out / "videos" / split) if seed == settings.seeds[0]
                          and index < videos_per_split else None)
-                jobs.append(_Job(settings, split, seed, index, make_policy, video))
+                jobs.append(_Job(settings, split, seed, index, make_policy, video,
+                                 str(out / "frames"), failure_frames))
     if jobs:
         with tqdm(total=len(jobs), desc=f"eval {settings.policy}", unit="trial") as bar:
             def record(_job: _Job, outcome: EpisodeOutcome) -> None:

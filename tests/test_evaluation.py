@@ -201,3 +201,27 @@ def test_failure_modes_classify_each_trial_once():
     assert list(table["in_domain"].values()) == [1, 1, 1, 1, 1, 1]
     assert list(table["in_domain"]) == list(FAILURE_MODES)
     assert "| in_domain | 6 | 1 | 1 | 1 | 1 | 1 | 1 |" in failure_table(table)
+
+
+def test_failed_trials_keep_frames_and_make_a_contact_sheet(tmp_path):
+    import cv2
+
+    from fmb_tasks.contact_sheet import THUMBNAIL_SIZE, snapshot_steps
+
+    assert snapshot_steps(300, 4) == (0, 100, 199, 299) and snapshot_steps(300, 0) == ()
+    settings = EvalSettings(policy="random", splits=("in_domain",), num_configs=1, seeds=(0,),
+                            fluid=False, max_steps=40)
+    result = evaluate(settings, tmp_path / "eval", make_policy, videos_per_split=0,
+                      failure_frames=3)
+    (episode,) = result["episodes"]
+    assert not episode["success"]  # random actions for 40 steps cannot carry the cup
+    strip = cv2.imread(episode["frames"])
+    assert strip.shape[1] == 3 * THUMBNAIL_SIZE and strip.std() > 0  # a real render
+    sheet = tmp_path / "sheet.png"
+    out = subprocess.run([sys.executable, "scripts/failure_report.py",
+                          str(tmp_path / "eval" / "episodes.jsonl"), "--contact-sheet",
+                          str(sheet)], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "1 of 1 failed trials" in out.stdout
+    image = cv2.imread(str(sheet))
+    assert image.shape[0] > strip.shape[0] and image.shape[1] == strip.shape[1]

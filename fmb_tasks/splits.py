@@ -118,6 +118,15 @@ class EpisodeConfig:
         return data
 
 
+def instruction_one_hot(config: EpisodeConfig) -> np.ndarray:
+    """(len(CUP_FAMILIES) + len(PLATFORM_COLOURS),) float32: the instruction's cup family and
+    platform colour, one-hot each (the ``instruction_one_hot`` observation)."""
+    code = np.zeros(len(CUP_FAMILIES) + len(PLATFORM_COLOURS), np.float32)
+    code[CUP_FAMILIES.index(config.cup.family)] = 1.0
+    code[len(CUP_FAMILIES) + list(PLATFORM_COLOURS).index(config.platform_colour)] = 1.0
+    return code
+
+
 def train_scene_variations() -> tuple[SceneVariation, ...]:
     """The 12 named training scene variations, in a fixed order."""
     return tuple(

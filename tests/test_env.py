@@ -15,6 +15,10 @@ from fmb_tasks import ENV_ID, metrics
 from fmb_tasks.envs.cup_transport import CupTransportEnv
 from fmb_tasks.splits import CUP_FAMILIES, SPLITS, episode_config
 
+# qpos 9 + qvel 9; tcp_pose 7, goal_pos 3, instruction_one_hot 10, is_grasped 1, cup_pose 7,
+# cup_size 3, platform_size 2, tcp_to_cup_pos 3, cup_to_goal_pos 3, fill 1, spill 1.
+STATE_DIM = 59
+
 
 @pytest.fixture(scope="module")
 def state_env():
@@ -37,6 +41,33 @@ def test_every_split_builds_and_steps(split):
     env.close()
 
 
+def test_flat_state_carries_the_instruction_one_hot_not_token_ids():
+    """The flat ``state`` vector: the cup family and platform colour one-hot (matching the
+    instruction text), no raw token ids; dimensions as documented in docs/task.md."""
+    from fmb_tasks.splits import PLATFORM_COLOURS
+
+    env = gym.make(ENV_ID, split="in_domain", obs_mode="state", fluid=False)
+    dict_env = gym.make(ENV_ID, split="in_domain", obs_mode="state_dict", fluid=False)
+    try:
+        for index in (0, 1, 2):
+            obs, info = env.reset(seed=0, options={"config_index": index})
+            dict_obs, _ = dict_env.reset(seed=0, options={"config_index": index})
+            assert obs.shape == (1, STATE_DIM)
+            code = dict_obs["extra"]["instruction_one_hot"][0]
+            family = CUP_FAMILIES[int(code[:5].argmax())]
+            colour = list(PLATFORM_COLOURS)[int(code[5:].argmax())]
+            assert code.sum() == 2 and colour in info["instruction"][0]
+            assert episode_config("in_domain", index).cup.family == family
+            # The flat vector is the dict's leaves without the token ids.
+            flat = [v.float().reshape(1, -1) for k, v in dict_obs["agent"].items()]
+            flat += [v.float().reshape(1, -1) for k, v in dict_obs["extra"].items()
+                     if k != "instruction_tokens"]
+            torch.testing.assert_close(obs.float(), torch.cat(flat, dim=1))
+    finally:
+        env.close()
+        dict_env.close()
+
+
 @pytest.mark.parametrize("obs_mode", ["state_dict", "rgbd", "pointcloud"])
 def test_observation_modes(obs_mode):
     env = gym.make(ENV_ID, split="ood_scene", obs_mode=obs_mode, fluid=False,
@@ -44,6 +75,7 @@ def test_observation_modes(obs_mode):
     obs, _ = env.reset(seed=0)
     extra = obs["extra"]
     assert extra["instruction_tokens"].shape == (1, 16)
+    assert extra["instruction_one_hot"].shape == (1, 10)
     if obs_mode == "rgbd":
         for camera in ("front_camera", "hand_camera"):
             assert obs["sensor_data"][camera]["rgb"].shape == (1, 48, 64, 3)

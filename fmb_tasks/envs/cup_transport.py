@@ -25,7 +25,13 @@ from fmb_tasks.envs.scene_builder import (
     CupTransportSceneBuilder,
 )
 from fmb_tasks.language import tokenize
-from fmb_tasks.splits import EpisodeConfig, check_split, episode_config, num_configs
+from fmb_tasks.splits import (
+    EpisodeConfig,
+    check_split,
+    episode_config,
+    instruction_one_hot,
+    num_configs,
+)
 
 SPILL_TOLERANCE = 0.05  # success needs less than 5% of the particles spilled (paper)
 UPRIGHT_TOLERANCE_DEG = 10.0  # a placed cup must stand within 10 deg of vertical
@@ -307,6 +313,8 @@ class CupTransportEnv(BaseEnv):
                                               dtype=torch.float32)
             self.instruction_tokens = torch.as_tensor(
                 np.stack([tokenize(c.instruction) for c in self.episode_configs]))
+            self.instruction_one_hot = torch.as_tensor(
+                np.stack([instruction_one_hot(c) for c in self.episode_configs]))
 
     # ------------------------------------------------------------------ per-step hooks --
     @property
@@ -417,12 +425,17 @@ class CupTransportEnv(BaseEnv):
         )
 
     def _get_obs_extra(self, info: dict) -> dict[str, torch.Tensor]:
+        # What the instruction asks for, as a network can use it: the cup family and the
+        # platform colour one-hot. The flat ``state`` vector carries only that (raw token ids
+        # are integers no baseline normalises); dict observations keep the token ids too.
         obs = dict(
             tcp_pose=self.agent.tcp.pose.raw_pose,
             goal_pos=self.goal_pos,
-            instruction_tokens=self.instruction_tokens,
+            instruction_one_hot=self.instruction_one_hot,
             is_grasped=info["is_grasped"],
         )
+        if self.obs_mode != "state":
+            obs["instruction_tokens"] = self.instruction_tokens
         if "state" in self.obs_mode:
             cup_p = self.cup.pose.p
             obs.update(

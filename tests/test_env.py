@@ -240,3 +240,41 @@ def test_a_dropped_ball_stays_inside_every_cup_family():
         # Resting on the floor, not wedged halfway up a solid hull.
         assert ball[2] < asset.cavity_floor_z + 0.008 + 0.003, family
     env.close()
+
+
+def test_light_imports_and_the_no_liquid_variant():
+    """The registration imports neither ManiSkill nor SAPIEN; gym.make loads the task and
+    wraps it as ManiSkill does; the no-liquid variant is the same task with fluid=False."""
+    import subprocess
+    import sys
+
+    code = ("import sys, fmb_tasks, fmb_tasks.assets.cups, fmb_tasks.language, "
+            "fmb_tasks.metrics; import gymnasium as gym; assert 'FMB-CupTransport-v1' in "
+            "gym.registry; print(sorted(m for m in ('mani_skill', 'sapien', 'torch', 'taichi')"
+            " if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-1500:]
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+    from mani_skill.utils.registration import TimeLimitWrapper
+
+    from fmb_tasks import NO_LIQUID_ENV_ID
+
+    env = gym.make(NO_LIQUID_ENV_ID, split="in_domain", obs_mode="state")
+    try:
+        assert env.unwrapped.liquid is None and env.unwrapped.task_kwargs()["fluid"] is False
+        limits, layer = [], env
+        while hasattr(layer, "env"):
+            if isinstance(layer, TimeLimitWrapper):
+                limits.append(layer._max_episode_steps)
+            layer = layer.env
+        assert limits == [300]
+        obs, _ = env.reset(seed=0, options={"config_index": 0})
+        assert obs.shape == (1, STATE_DIM)
+    finally:
+        env.close()
+    with_liquid = gym.make(ENV_ID, split="in_domain", obs_mode="state")
+    try:
+        assert with_liquid.unwrapped.task_kwargs()["fluid"] is True
+    finally:
+        with_liquid.close()

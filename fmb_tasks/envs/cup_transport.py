@@ -12,7 +12,7 @@ from mani_skill.agents.robots.panda.panda_wristcam import PandaWristCam
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import common, sapien_utils
-from mani_skill.utils.registration import register_env
+from mani_skill.utils.registration import REGISTERED_ENVS, register
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 from transforms3d.euler import euler2quat
 
@@ -25,6 +25,7 @@ from fmb_tasks.envs.scene_builder import (
     CupTransportSceneBuilder,
 )
 from fmb_tasks.language import tokenize
+from fmb_tasks.registration import ENV_ID, ENV_VARIANTS, MAX_EPISODE_STEPS
 from fmb_tasks.splits import (
     EpisodeConfig,
     check_split,
@@ -55,10 +56,6 @@ class Acc:
     SIZE = 16
 
 
-ENV_ID = "FMB-CupTransport-v1"
-
-
-@register_env(ENV_ID, max_episode_steps=300)
 class CupTransportEnv(BaseEnv):
     """**Task Description:**
     Grasp a cup filled with liquid, carry it to a raised platform and put it down upright
@@ -598,5 +595,12 @@ class CupTransportEnv(BaseEnv):
                 value = torch.as_tensor(task[key], dtype=torch.float32, device=self.device)
                 target[idx] = value.reshape(target[idx].shape)
 
+
+# ManiSkill's own registry (its tools look envs up there); gymnasium's registration is done
+# by fmb_tasks.registration, without importing this module.
+for _env_id, _defaults in ENV_VARIANTS.items():
+    if _env_id not in REGISTERED_ENVS:
+        register(_env_id, CupTransportEnv, max_episode_steps=MAX_EPISODE_STEPS,
+                 default_kwargs=dict(_defaults))
 
 __all__ = ["CupTransportEnv", "ENV_ID"]

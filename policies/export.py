@@ -45,7 +45,8 @@ def export_pretrained(checkpoint: Path, out: Path, use_ema: bool = True,
         export_pretrained(spec["keyframe"], out / "keyframe", use_ema)
         export_pretrained(spec["low_level"], out / "low_level", use_ema)
         config = {"policy_type": kind, "format": PRETRAINED_FORMAT, "keyframe": "keyframe",
-                  "low_level": "low_level", "execution": spec["execution"], **meta}
+                  "low_level": "low_level", "execution": spec["execution"],
+                  "goal_rotation": spec["goal_rotation"], **meta}
         (out / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
         return out
     if kind == "keyframe":

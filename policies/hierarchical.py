@@ -40,10 +40,18 @@ from policies.common.checkpoint import (
     read_pretrained_config,
 )
 from policies.common.config import check_execution_overrides
+from policies.common.goal import side_grasp_quaternion
 
 SPEC_TYPE = "hierarchical"
 SPEC_KEYS = ("policy_type", "keyframe", "low_level")  # required
-SPEC_OPTIONAL_KEYS = ("execution", "format", "manifest")
+SPEC_OPTIONAL_KEYS = ("execution", "goal_rotation", "format", "manifest")
+# Where the goals' orientations come from: the keyframe policy's rotation head ("predicted",
+# RVT's way), or "canonical": the side grasp that approaches horizontally along the line from
+# the robot base to the predicted grasp position, and at the place query the hand's current
+# orientation (the cup is carried as grasped). Cups are solids of revolution, so every
+# horizontal approach through the axis is a valid grasp and the demos' approach directions
+# spread over about +-80 deg: a regressed rotation averages them (see docs/keyframe_policy.md).
+GOAL_ROTATIONS = ("predicted", "canonical")
 PHASE_NAMES = ("before_grasp", "after_grasp")  # index = phase id: 0 -> grasp, 1 -> place
 LOW_LEVEL_TYPES = ("ldp", "dp")
 
@@ -60,8 +68,13 @@ class KeyframeGoalProvider:
     """A :class:`policies.common.goal.GoalProvider` backed by the keyframe policy: one query
     per phase and env, cached (see the module docstring)."""
 
-    def __init__(self, predictor: KeyframeSource) -> None:
+    def __init__(self, predictor: KeyframeSource, goal_rotation: str = "predicted") -> None:
+        if goal_rotation not in GOAL_ROTATIONS:
+            raise ValueError(f"goal_rotation {goal_rotation!r} invalid; valid: "
+                             f"{list(GOAL_ROTATIONS)}")
         self.predictor = predictor
+        self.goal_rotation = goal_rotation
+        self.robot_base_xy = torch.zeros(0, 2)
         self.num_envs = 0
         self.goals = torch.zeros(0, 2, 7)
         self.known = torch.zeros(0, 2, dtype=torch.bool)
@@ -69,6 +82,10 @@ class KeyframeGoalProvider:
 
     def reset(self, env: Any) -> None:
         self.num_envs = int(env.unwrapped.num_envs)
+        if self.goal_rotation == "canonical":
+            # The robot knows where its own base stands (a calibration, not scene state).
+            root = env.unwrapped.agent.robot.pose.raw_pose
+            self.robot_base_xy = root[:, :2].detach().cpu().float()
         self.goals = torch.zeros(self.num_envs, 2, 7)
         self.known = torch.zeros(self.num_envs, 2, dtype=torch.bool)
         self.queries = []
@@ -88,6 +105,12 @@ class KeyframeGoalProvider:
             if pose.shape != (self.num_envs, 7):
                 raise ValueError(f"keyframe prediction has shape {tuple(pose.shape)}, "
                                  f"expected ({self.num_envs}, 7)")
+            if self.goal_rotation == "canonical":
+                pose = pose.clone()
+                if phase_id == 0:
+                    pose[:, 3:7] = side_grasp_quaternion(pose[:, :3], self.robot_base_xy)
+                else:
+                    pose[:, 3:7] = obs["extra"]["tcp_pose"][:, 3:7].detach().cpu().float()
             self.goals[need, phase_id] = pose[need]
             self.known[need, phase_id] = True
             self.queries.append((step, phase_name))
@@ -106,12 +129,12 @@ class HierarchicalPolicy(Policy):
     obs_mode = "rgbd"
 
     def __init__(self, predictor: KeyframeSource, low_level: ChunkPolicy,
-                 name: str | None = None) -> None:
+                 name: str | None = None, goal_rotation: str = "predicted") -> None:
         if low_level.goal_source != "keyframe":
             raise ValueError(f"the low-level policy {low_level.name} is conditioned on "
                              f"{low_level.goal_source!r}; the hierarchy needs one trained on "
                              f"keyframe goal poses (goal_source='keyframe')")
-        self.goal_provider = KeyframeGoalProvider(predictor)
+        self.goal_provider = KeyframeGoalProvider(predictor, goal_rotation)
         # Replaces the privileged oracle the low level defaults to in standalone evaluation.
         low_level.goal_provider = self.goal_provider
         self.low_level = low_level
@@ -153,18 +176,21 @@ def _check_parts(keyframe: Path, low_level: Path) -> None:
 
 
 def save_hierarchical_spec(path: str | Path, keyframe: str | Path, low_level: str | Path,
-                           **execution_overrides: Any) -> Path:
+                           goal_rotation: str = "predicted", **execution_overrides: Any) -> Path:
     """Write the spec file ``path`` pairing the two checkpoints (checked first). Paths are
     stored relative to the spec's folder, so a run folder can be moved as a whole."""
     path = Path(path)
     _check_parts(Path(keyframe), Path(low_level))
     check_execution_overrides(execution_overrides)
+    if goal_rotation not in GOAL_ROTATIONS:
+        raise ValueError(f"goal_rotation {goal_rotation!r} invalid; valid: "
+                         f"{list(GOAL_ROTATIONS)}")
     path.parent.mkdir(parents=True, exist_ok=True)
     folder = path.parent.resolve()
     spec = {"policy_type": SPEC_TYPE,
             "keyframe": os.path.relpath(Path(keyframe).resolve(), folder),
             "low_level": os.path.relpath(Path(low_level).resolve(), folder),
-            "execution": dict(execution_overrides)}
+            "execution": dict(execution_overrides), "goal_rotation": goal_rotation}
     torch.save(spec, path)
     return path
 
@@ -206,7 +232,12 @@ def read_hierarchical_spec(path: str | Path) -> dict[str, Any]:
             raise ValueError(f"spec {path}: {key!r} must be a checkpoint path, got "
                              f"{type(spec[key]).__name__}")
         resolved[key] = base / spec[key]  # an absolute path stays absolute
-    return {"policy_type": SPEC_TYPE, **resolved, "execution": execution}
+    goal_rotation = spec.get("goal_rotation", "predicted")
+    if goal_rotation not in GOAL_ROTATIONS:
+        raise ValueError(f"spec {path}: goal_rotation {goal_rotation!r} invalid; valid: "
+                         f"{list(GOAL_ROTATIONS)}")
+    return {"policy_type": SPEC_TYPE, **resolved, "execution": execution,
+            "goal_rotation": goal_rotation}
 
 
 def load_hierarchical_policy(path: str | Path, use_ema: bool = True,
@@ -224,4 +255,5 @@ def load_hierarchical_policy(path: str | Path, use_ema: bool = True,
     low_level = load_chunk_policy(spec["low_level"], use_ema=use_ema, **overrides)
     predictor = KeyframePredictor.from_checkpoint(spec["keyframe"])
     return HierarchicalPolicy(predictor, low_level,
-                              name=f"hierarchical({low_level.model.policy_type}):{path}")
+                              name=f"hierarchical({low_level.model.policy_type}):{path}",
+                              goal_rotation=spec["goal_rotation"])

@@ -27,16 +27,21 @@ class Args:
     """The spec file to write (.pt); it stores the two paths relative to its folder."""
     ensemble: bool = True
     """Temporal ensembling; --no-ensemble is the paper's "w/o Ensemble" ablation."""
+    goal_rotation: str = "predicted"
+    """Goal orientations: the keyframe policy's rotation head ("predicted") or "canonical"
+    (a side grasp along the line from the robot base, then the hand's own orientation)."""
 
 
 def main(args: Args) -> None:
     # Only a deviation from the low level's stored execution settings is written, so a spec
     # made without --no-ensemble follows whatever the checkpoint was trained with.
     overrides = {} if args.ensemble else {"ensemble": False}
-    path = save_hierarchical_spec(args.out, args.keyframe, args.low_level, **overrides)
+    path = save_hierarchical_spec(args.out, args.keyframe, args.low_level, args.goal_rotation,
+                                  **overrides)
     spec = read_hierarchical_spec(path)
     print(f"wrote {path}: keyframe {spec['keyframe']}, low level {spec['low_level']}, "
-          f"execution overrides {spec['execution'] or 'none'}")
+          f"goal rotation {spec['goal_rotation']}, execution overrides "
+          f"{spec['execution'] or 'none'}")
 
 
 if __name__ == "__main__":

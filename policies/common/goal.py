@@ -18,6 +18,20 @@ import torch
 from transforms3d.euler import euler2quat
 
 
+def side_grasp_quaternion(position: torch.Tensor, robot_base_xy: torch.Tensor) -> torch.Tensor:
+    """(B, 4) wxyz: the side grasp that approaches ``position`` (B, 3) horizontally along the
+    line from the robot base (B, 2), fingers closing horizontally (TCP z = approach
+    direction, TCP y = world z x approach); the scripted mover's grasp."""
+    d = position[:, :2].double() - robot_base_xy.to(position.device).double()
+    yaw = torch.atan2(d[:, 1], d[:, 0])
+    # Rz(yaw) @ Ry(90 deg) as a quaternion: q(Rz) * q(Ry).
+    half = 0.5 * yaw
+    c, s = torch.cos(half), torch.sin(half)
+    r = torch.tensor(0.5 ** 0.5, dtype=torch.float64)  # cos 45 deg = sin 45 deg
+    quat = torch.stack([c * r, -s * r, c * r, s * r], dim=-1)
+    return quat.to(position.dtype)
+
+
 class GoalProvider(Protocol):
     def reset(self, env: Any) -> None:
         """Start of an episode (the env is already reset)."""

@@ -180,6 +180,34 @@ def test_provider_queries_once_per_phase_and_env():
         provider({}, 1, torch.tensor([False]))
 
 
+def test_canonical_goal_rotation_is_the_side_grasp_then_the_hand_as_it_holds():
+    """goal_rotation="canonical": the grasp goal keeps the predicted position with the side
+    grasp along the base-to-position line (the scripted mover's orientation); the place goal
+    keeps the predicted position with the hand's orientation at the query."""
+    from transforms3d.euler import euler2mat
+    from transforms3d.quaternions import mat2quat
+
+    predictor = FakePredictor(num_envs=1)
+    provider = KeyframeGoalProvider(predictor, goal_rotation="canonical")
+    root = torch.tensor([[-0.615, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
+    fake_env = SimpleNamespace(unwrapped=SimpleNamespace(
+        num_envs=1, agent=SimpleNamespace(robot=SimpleNamespace(pose=SimpleNamespace(
+            raw_pose=root)))))
+    provider.reset(fake_env)
+    hand = torch.tensor([[0.1, 0.2, 0.3, 0.5, 0.5, 0.5, 0.5]])
+    obs = {"extra": {"tcp_pose": hand}}
+    grasp = provider(obs, 0, torch.tensor([False]))
+    yaw = np.arctan2(1.0, 0.615)  # the fake grasp position is (0, 1, 0)
+    expected = mat2quat(euler2mat(0.0, 0.0, yaw) @ euler2mat(0.0, np.pi / 2, 0.0))
+    torch.testing.assert_close(grasp[0, 3:7], torch.tensor(expected, dtype=torch.float32))
+    assert grasp[0, :3].tolist() == [0.0, 1.0, 0.0]  # the predicted position is kept
+    place = provider(obs, 1, torch.tensor([True]))
+    torch.testing.assert_close(place[0, 3:7], hand[0, 3:7])
+    assert place[0, :3].tolist() == [1.0, 2.0, 0.0]
+    with pytest.raises(ValueError, match=r"valid: \['predicted', 'canonical'\]"):
+        KeyframeGoalProvider(predictor, goal_rotation="learned")
+
+
 def test_hierarchical_policy_switches_goal_after_the_close(checkpoints, env):
     policy = make_policy(str(checkpoints["spec"]))
     assert isinstance(policy, HierarchicalPolicy) and policy.control_mode == "pd_ee_pose"

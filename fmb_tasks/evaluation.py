@@ -37,6 +37,9 @@ class EvalSettings:
     obs_mode: str = "state"
     max_steps: int = 300
     fluid: bool = True
+    # Camera resolution (px, square) of rgbd / pointcloud observations: a policy trained on
+    # demos recorded at one size should be evaluated at it. None = the env's default (128).
+    image_size: int | None = None
     # Keyword options for make_policy (e.g. goal="planner", ensemble=False, latency_s=0.1).
     policy_options: dict[str, Any] = field(default_factory=dict)
     # ManiSkill's evaluation conventions, recorded in the output.
@@ -54,6 +57,8 @@ class EvalSettings:
             raise ValueError(f"num_configs must be in 1..50, got {self.num_configs}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"need one or more distinct seeds, got {list(self.seeds)}")
+        if self.image_size is not None and self.image_size < 16:
+            raise ValueError(f"image_size must be >= 16 px, got {self.image_size}")
         if self.sim_backend != "physx_cpu":
             raise ValueError(f"sim_backend {self.sim_backend!r} is not supported by the "
                              "evaluation tool yet; valid: 'physx_cpu'")
@@ -122,6 +127,8 @@ def run_trial(job: _Job) -> EpisodeOutcome:
                   sim_backend=settings.sim_backend,
                   fluid=settings.fluid, max_episode_steps=settings.max_steps,
                   reconfiguration_freq=settings.reconfiguration_freq)
+    if settings.image_size is not None:
+        kwargs["sensor_configs"] = dict(width=settings.image_size, height=settings.image_size)
     reset_kwargs = dict(seed=job.seed, options={"config_index": job.config_index})
     # With ignore_terminations (the default) an episode always runs max_steps and success is
     # judged at its end, as ManiSkill's evaluation does.

@@ -103,6 +103,8 @@ def test_bad_settings_raise():
         EvalSettings(policy="scripted", splits=("train",)).validate()
     with pytest.raises(ValueError, match="1..50"):
         EvalSettings(policy="scripted", num_configs=51).validate()
+    with pytest.raises(ValueError, match="image_size"):
+        EvalSettings(policy="scripted", image_size=8).validate()
     with pytest.raises(ValueError, match="distinct seeds"):
         EvalSettings(policy="scripted", seeds=(0, 0)).validate()
     with pytest.raises(ValueError, match="physx_cpu"):
@@ -209,10 +211,15 @@ def test_failed_trials_keep_frames_and_make_a_contact_sheet(tmp_path):
     from fmb_tasks.contact_sheet import THUMBNAIL_SIZE, snapshot_steps
 
     assert snapshot_steps(300, 4) == (0, 100, 199, 299) and snapshot_steps(300, 0) == ()
+    from fmb_tasks.evaluation import _WORKER_ENV
+
     settings = EvalSettings(policy="random", splits=("in_domain",), num_configs=1, seeds=(0,),
-                            fluid=False, max_steps=40)
+                            fluid=False, max_steps=40, obs_mode="rgbd", image_size=32)
     result = evaluate(settings, tmp_path / "eval", make_policy, videos_per_split=0,
                       failure_frames=3)
+    # One worker runs in this process: its env has the requested camera resolution.
+    sensor = _WORKER_ENV["env"].unwrapped._sensors["front_camera"]
+    assert (sensor.config.width, sensor.config.height) == (32, 32)
     (episode,) = result["episodes"]
     assert not episode["success"]  # random actions for 40 steps cannot carry the cup
     strip = cv2.imread(episode["frames"])

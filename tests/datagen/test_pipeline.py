@@ -239,3 +239,43 @@ def test_dataset_info_summarises_the_folder(generated) -> None:
     assert info["funnel"][-1] == {"stage": "accepted demos", "into": 1, "out": 1}
     assert info["observations"]["obs/sensor_data/front_camera/rgb"][0][1:] == [64, 64, 3]
     assert 0 < info["megabytes_per_demo"] < 4
+
+
+def test_baseline_conversion_path_replays_to_success(generated) -> None:
+    """The path docs/baselines.md gives ManiSkill's stock baselines: convert a generated demo
+    to state observations and end-effector delta actions with ``fmb_tasks.replay``, read it
+    with ``ManiSkillTrajectoryDataset``, rebuild the env from the file's ``env_kwargs`` and
+    step the converted actions in a ``ManiSkillVectorEnv`` to success."""
+    import gymnasium as gym
+    import torch
+    from mani_skill.trajectory.dataset import ManiSkillTrajectoryDataset
+    from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
+
+    out, _ = generated
+    result = subprocess.run(
+        [sys.executable, "-m", "fmb_tasks.replay", "--traj-path", str(out / "trajectory.h5"),
+         "--use-first-env-state", "-o", "state", "-c", "pd_ee_delta_pose", "--save-traj"],
+        capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stderr[-2000:]
+    (converted,) = out.glob("trajectory.state.pd_ee_delta_pose.*.h5")
+    meta = json.loads(converted.with_suffix(".json").read_text())
+    episode = meta["episodes"][0]
+    assert episode["success"]
+    dataset = ManiSkillTrajectoryDataset(str(converted), load_count=-1)
+    assert len(dataset) == episode["elapsed_steps"]
+    assert dataset[0]["obs"].shape == (59,) and dataset[0]["action"].shape == (7,)
+    env_kwargs = meta["env_info"]["env_kwargs"]
+    assert env_kwargs["control_mode"] == "pd_ee_delta_pose" and "fluid" in env_kwargs
+    env = ManiSkillVectorEnv(gym.make(meta["env_info"]["env_id"], **env_kwargs),
+                             ignore_terminations=True, record_metrics=True)
+    try:
+        obs, _ = env.reset(**episode["reset_kwargs"])
+        torch.testing.assert_close(obs[0].float(), torch.as_tensor(dataset[0]["obs"]).float(),
+                                   atol=1e-4, rtol=0)
+        with h5py.File(converted) as f:
+            actions = torch.as_tensor(f["traj_0"]["actions"][:])
+        for action in actions:
+            obs, reward, terminated, truncated, info = env.step(action[None])
+        assert bool(info["success"][0]) and float(info["spill_fraction"][0]) < 0.01
+    finally:
+        env.close()

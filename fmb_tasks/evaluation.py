@@ -22,7 +22,7 @@ import numpy as np
 from fmb_tasks import ENV_ID
 from fmb_tasks.contact_sheet import snapshot_steps, thumbnail, write_strip
 from fmb_tasks.episode import recorded, run_episode
-from fmb_tasks.jobs import JsonlLog, run_jobs
+from fmb_tasks.jobs import JsonlLog, check_backend, run_jobs
 from fmb_tasks.splits import EVAL_SPLITS, check_split, num_configs
 
 METRIC_KEYS = ("orientation_error", "max_tilt_deg", "trajectory_smoothness")
@@ -255,7 +255,8 @@ def _outcome_key(record: dict[str, Any]) -> tuple[str, int, int]:
 
 def evaluate(settings: EvalSettings, out: Path, make_policy: Callable[..., Any],
              num_workers: int = 1, videos_per_split: int = 2,
-             failure_frames: int = 6) -> dict[str, Any]:
+             failure_frames: int = 6, backend: str = "local",
+             ray_address: str | None = None) -> dict[str, Any]:
     """Run (or resume) the evaluation and write results.json, table.md and episodes.csv.
     Trials without a video that fail keep ``failure_frames`` snapshots of the human camera
     (``out/frames/*.png``, for ``scripts/failure_report.py --contact-sheet``; 0 = none).
@@ -266,6 +267,7 @@ def evaluate(settings: EvalSettings, out: Path, make_policy: Callable[..., Any],
     from tqdm import tqdm
 
     settings.validate()
+    check_backend(backend)
     out.mkdir(parents=True, exist_ok=True)
     settings_file = out / "settings.json"
     if settings_file.exists():
@@ -294,7 +296,8 @@ def evaluate(settings: EvalSettings, out: Path, make_policy: Callable[..., Any],
                 bar.update()
 
             # Spawned workers: the CPU simulator allows one env per process.
-            run_jobs(jobs, run_trial, num_workers, record)
+            run_jobs(jobs, run_trial, num_workers, record, backend=backend,
+                     ray_address=ray_address)
     wanted = [done[(s, seed, i)] for s in settings.splits for seed in settings.seeds
               for i in range(settings.num_configs)]
     aggregates = aggregate(wanted)

@@ -27,15 +27,33 @@ class WorkerDiedError(RuntimeError):
     """Workers kept dying: the same jobs broke the pool more than ``max_pool_restarts`` times."""
 
 
+BACKENDS = ("local", "ray")
+
+
+def check_backend(backend: str) -> None:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend {backend!r} invalid; valid: {list(BACKENDS)}")
+
+
 def run_jobs(jobs: Iterable[Job], work: Callable[[Job], Result], num_workers: int,
-             on_result: Callable[[Job, Result], None], max_pool_restarts: int = 3) -> None:
+             on_result: Callable[[Job, Result], None], max_pool_restarts: int = 3,
+             backend: str = "local", ray_address: str | None = None) -> None:
     """``work(job)`` for every job, ``on_result(job, result)`` in this process as each ends.
 
-    ``num_workers == 1`` runs in this process. Otherwise each of ``num_workers`` spawned
-    processes runs one job at a time; ``work`` must be importable (a module-level function).
+    ``backend="local"``: ``num_workers == 1`` runs in this process; otherwise each of
+    ``num_workers`` spawned processes runs one job at a time. ``backend="ray"``: one Ray
+    actor per worker on the cluster at ``ray_address`` (None: a local cluster; see
+    :mod:`fmb_tasks.ray_backend`). ``work`` must be importable (a module-level function).
     """
     if num_workers < 1:
         raise ValueError(f"num_workers must be >= 1, got {num_workers}")
+    check_backend(backend)
+    if backend == "ray":
+        from fmb_tasks.ray_backend import run_ray_jobs
+
+        run_ray_jobs(jobs, work, num_workers, on_result, address=ray_address,
+                     max_actor_restarts=max_pool_restarts)
+        return
     unfinished = list(jobs)
     if num_workers == 1:
         for job in unfinished:

@@ -29,7 +29,11 @@ class Args:
     num_configs: int = 50
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     num_workers: int = 1
-    """Processes (the CPU simulator holds one env per process)."""
+    """Processes (the CPU simulator holds one env per process), or Ray actors."""
+    backend: str = "local"
+    """local (worker processes on this machine) or ray (one actor per worker on a cluster)."""
+    ray_address: str | None = None
+    """With --backend ray: HOST:PORT of the cluster's head, auto, or none for a local Ray."""
     obs_mode: str = "state"
     max_steps: int = 300
     fluid: bool = True
@@ -66,7 +70,8 @@ def main(args: Args) -> None:
                             image_size=args.image_size,
                             policy_options=parse_options(args.policy_option))
     results = evaluate(settings, args.out, make_policy, num_workers=args.num_workers,
-                       videos_per_split=args.videos_per_split)
+                       videos_per_split=args.videos_per_split, backend=args.backend,
+                       ray_address=args.ray_address)
     print(markdown_table(args.policy, results["aggregates"]))
     print(f"\nwrote {args.out}/results.json, table.md, episodes.csv and videos/")
 

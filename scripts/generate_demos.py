@@ -30,7 +30,12 @@ class Args:
     split: str = "train"
     num_episodes: int = 10
     num_workers: int = 1
-    """Processes (the CPU simulator holds one env per process)."""
+    """Processes (the CPU simulator holds one env per process), or Ray actors."""
+    backend: str = "local"
+    """local (worker processes on this machine) or ray (one actor per worker on a cluster)."""
+    ray_address: str | None = None
+    """With --backend ray: HOST:PORT of the cluster's head, auto (the cluster this node is in),
+    or none for a local Ray instance."""
     seed: int = 0
     """Episode i uses config i % num_configs(split) and seed seed + i."""
     obs_mode: str = "rgbd"
@@ -63,7 +68,8 @@ def main(args: Args) -> None:
                                   save_video=args.save_video)
     settings.validate()
     out = args.out if args.out is not None else default_out(settings)
-    summary = generate(settings, out, num_workers=args.num_workers)
+    summary = generate(settings, out, num_workers=args.num_workers, backend=args.backend,
+                       ray_address=args.ray_address)
     print(json.dumps({k: summary[k] for k in ("episodes", "accepted", "acceptance_rate",
                                               "episodes_ended_at", "stage_counts",
                                               "rejection_reasons", "demos_per_hour")}, indent=2))

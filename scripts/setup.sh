@@ -60,6 +60,6 @@ else
     echo "setup: building .venv (first time takes about a minute)"
     [ -x .venv/bin/python ] || "$python_bin" -m venv .venv
     .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-    .venv/bin/python -m pip install -q -e ".[dev]"
+    .venv/bin/python -m pip install -q -e ".[dev,cluster]"
     echo "$want" > "$stamp"
 fi

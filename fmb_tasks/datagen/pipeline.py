@@ -45,7 +45,7 @@ from fmb_tasks.datagen.recording import (
 from fmb_tasks.datagen.scene import scene_geometry
 from fmb_tasks.datagen.screening import ScreenSettings, execute_plan
 from fmb_tasks.datagen.stage_clock import StageClock
-from fmb_tasks.jobs import JsonlLog, run_jobs
+from fmb_tasks.jobs import JsonlLog, check_backend, run_jobs
 from fmb_tasks.splits import SPLITS, check_split, num_configs
 
 CONTROL_MODE = "pd_joint_pos"
@@ -359,11 +359,14 @@ def _check_settings(out: Path, settings: GenerationSettings) -> None:
 
 
 def generate(settings: GenerationSettings, out: Path | None = None, num_workers: int = 1,
-             progress: bool = True) -> dict[str, Any]:
-    """Generate ``settings.num_episodes`` episodes into ``out`` (resumable)."""
+             progress: bool = True, backend: str = "local",
+             ray_address: str | None = None) -> dict[str, Any]:
+    """Generate ``settings.num_episodes`` episodes into ``out`` (resumable), on local worker
+    processes or on Ray actors (``backend="ray"``, see ``fmb_tasks.jobs.run_jobs``)."""
     from tqdm import tqdm
 
     settings.validate()
+    check_backend(backend)
     if num_workers < 1:
         raise ValueError(f"num_workers must be >= 1, got {num_workers}")
     out = Path(out) if out is not None else default_out(settings)
@@ -387,7 +390,8 @@ def generate(settings: GenerationSettings, out: Path | None = None, num_workers:
             bar.set_postfix(accepted=accepted)
             bar.update(1)
 
-        run_jobs([(settings, str(out), i) for i in todo], _worker_generate, num_workers, record)
+        run_jobs([(settings, str(out), i) for i in todo], _worker_generate, num_workers, record,
+                 backend=backend, ray_address=ray_address)
     logs = sorted((lg for lg in [*done.values(), *new_logs] if lg.index < settings.num_episodes),
                   key=lambda lg: lg.index)
     summary = summarize(logs, settings, time.time() - start, num_workers)

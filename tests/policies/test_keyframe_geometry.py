@@ -195,6 +195,5 @@ def test_bad_names_raise_with_the_valid_choices():
         KeyframeConfig(rotation_head="quaternion")
     config = get_config("cpu")
     assert KeyframeConfig.from_dict(config.to_dict()) == config
-    # Checkpoints from before the rot6d head were trained with bins and load as such.
-    old = {k: v for k, v in config.to_dict().items() if k != "rotation_head"}
-    assert KeyframeConfig.from_dict(old).rotation_head == "bins"
+    with pytest.raises(ValueError, match="unknown keyframe config fields"):
+        KeyframeConfig.from_dict({**config.to_dict(), "rotation": "bins"})

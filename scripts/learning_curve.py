@@ -3,12 +3,12 @@ markdown table.
 
     python scripts/learning_curve.py --out docs/learning_curve.png \
         --run "low level (oracle goal)" 50 runs/eval_ldp50/results.json \
-        --run "low level (oracle goal)" 100 runs/eval_ldp100/results.json \
-        --run "RVT-style + LDP" 100 runs/eval_hier100/results.json
+              "low level (oracle goal)" 100 runs/eval_ldp100/results.json \
+              "RVT-style + LDP" 100 runs/eval_hier100/results.json
 
-Each ``--run LABEL DEMOS RESULTS`` adds one point to the curve named LABEL; the split is
-``--split`` (in_domain by default). A results file evaluated on fewer than 50 configs is drawn
-hollow and marked "smoke" in the table.
+Each ``LABEL DEMOS RESULTS`` triple after the one ``--run`` adds one point to the curve named
+LABEL; the split is ``--split`` (in_domain by default). A results file evaluated on fewer
+than 50 configs is drawn hollow and marked "smoke" in the table.
 """
 
 from __future__ import annotations

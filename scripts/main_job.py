@@ -1,53 +1,83 @@
-"""FMB's main job on its small default: build the assets and run the scripted reference once in
-each evaluation split, writing trajectories, mp4 videos and per-episode metrics.
+"""FMB's main job: the shipped system (RVT-style keyframe policy + Latent Diffusion Policy,
+``models/fmb_hierarchy``) beside the planner expert on the first configs of every evaluation
+split, liquid on. It prints a Table I-style table and writes per-trial logs, videos and the
+snapshot strips of failed trials under ``--out``.
 
-    python scripts/main_job.py --out outputs/main --splits in_domain ood_object
+    python scripts/main_job.py                                  # 2 configs x 4 splits
+    python scripts/main_job.py --splits in_domain --configs-per-split 1 --no-expert
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tqdm import tqdm
-
 from fmb_tasks import cli
-from fmb_tasks.rollout import markdown_table, record_episode
+from fmb_tasks.evaluation import EvalSettings, evaluate, merge_tables
 from fmb_tasks.splits import EVAL_SPLITS, check_split
-from policies.scripted import ScriptedPolicy
+from policies.common.checkpoint import checkpoint_type
+from policies.registry import make_policy
+
+REBUILD = "bash scripts/build_model.sh (data, training and export; see docs/model.md)"
 
 
 @dataclass
 class Args:
     out: Path = Path("outputs/main")
-    """Directory for trajectories (.h5/.json), videos (.mp4) and metrics (.json, .md)."""
+    """Directory for the evaluation runs (logs, videos, frames) and summary.md."""
+    model: Path = Path("models/fmb_hierarchy")
+    """The shipped hierarchical policy (a pretrained folder)."""
     splits: list[str] = field(default_factory=lambda: list(EVAL_SPLITS))
-    """Splits to run: any of in_domain ood_object ood_scene ood_object_scene train."""
-    config_index: int = 0
-    """Which of each split's fixed configurations to run."""
+    """Evaluation splits: any of in_domain ood_object ood_scene ood_object_scene."""
+    configs_per_split: int = 2
+    """The first N fixed configs of each split (a smoke run: the benchmark uses 50)."""
     seed: int = 0
-    """Reset seed (robot joint noise)."""
-    obs_mode: str = "rgbd"
-    """Observation mode recorded in the trajectory: state, state_dict, rgbd or pointcloud."""
-    video: bool = True
-    """Write an mp4 per episode from the human render camera."""
+    num_workers: int = 2
+    """Processes (the CPU simulator holds one env per process)."""
+    videos_per_split: int = 1
+    expert: bool = True
+    """Also run the planner expert (privileged: it reads the scene) on the same configs."""
+
+
+def check_model(path: Path) -> None:
+    """Load the shipped model once here, so a missing or corrupt file is one clear line before
+    any worker starts."""
+    try:
+        kind = checkpoint_type(path)
+        if kind != "hierarchical":
+            raise ValueError(f"it holds policy type {kind!r}, not 'hierarchical'")
+        make_policy(str(path))
+    except (FileNotFoundError, ValueError) as error:
+        raise ValueError(f"the shipped model {path} is missing or corrupt ({error}); rebuild "
+                         f"it with {REBUILD}") from None
 
 
 def main(args: Args) -> None:
-    for split in args.splits:
+    splits = tuple(args.splits)
+    for split in splits:
         check_split(split)
-    args.out.mkdir(parents=True, exist_ok=True)
+    check_model(args.model)
+    # The model sees 64 px cameras, as in its training demos; the expert reads the scene.
+    runs = [(str(args.model), "rgbd", 64)]
+    if args.expert:
+        runs.append(("expert", "state", None))
     results = []
-    for split in tqdm(args.splits, desc="scripted episodes", unit="split"):
-        results.append(record_episode(ScriptedPolicy(), split, args.config_index, args.seed,
-                                      out_dir=args.out / split, obs_mode=args.obs_mode,
-                                      video=args.video))
-    table = markdown_table(results)
-    (args.out / "summary.md").write_text(table + "\n")
-    (args.out / "summary.json").write_text(json.dumps([r.to_json() for r in results], indent=2))
-    print(table)
-    print(f"\nwrote {args.out}/summary.md, per-split trajectories, videos and metrics")
+    for policy, obs_mode, image_size in runs:
+        settings = EvalSettings(policy=policy, splits=splits, num_configs=args.configs_per_split,
+                                seeds=(args.seed,), obs_mode=obs_mode, fluid=True,
+                                image_size=image_size)
+        out = args.out / Path(policy).name
+        evaluate(settings, out, make_policy, num_workers=args.num_workers,
+                 videos_per_split=args.videos_per_split)
+        results.append(out / "results.json")
+    table = merge_tables(results)
+    header = (f"Smoke run: configs 0-{args.configs_per_split - 1} of each split, seed "
+              f"{args.seed}, liquid on (the benchmark's rows use 50 configs per split). "
+              f"{args.model} sees only the cameras, the instruction and its own joints; the "
+              f"expert is privileged (it reads the cup's pose).")
+    (args.out / "summary.md").write_text(f"{header}\n\n{table}\n")
+    print(f"{header}\n\n{table}\n\nwrote {args.out}/summary.md, the runs' episodes.jsonl, "
+          f"videos and failure frames")
 
 
 if __name__ == "__main__":

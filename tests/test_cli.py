@@ -30,3 +30,17 @@ def test_bad_arguments_give_one_line_and_no_traceback(script: str) -> None:
     assert "Traceback" not in out.stderr, out.stderr[-2000:]
     last = out.stderr.strip().splitlines()[-1]
     assert last.startswith(f"{script}: error: "), last
+
+
+def test_main_job_names_the_rebuild_command_for_a_missing_or_corrupt_model(tmp_path) -> None:
+    corrupt = tmp_path / "model"
+    corrupt.mkdir()
+    (corrupt / "config.json").write_text("{not json")
+    for model in (tmp_path / "missing", corrupt):
+        out = subprocess.run([sys.executable, "scripts/main_job.py", "--model", str(model),
+                              "--out", str(tmp_path / "out")],
+                             capture_output=True, text=True, timeout=300)
+        assert out.returncode != 0 and "Traceback" not in out.stderr, out.stderr[-2000:]
+        last = out.stderr.strip().splitlines()[-1]
+        assert last.startswith("main_job.py: error: the shipped model") , last
+        assert "bash scripts/build_model.sh" in last

@@ -278,3 +278,23 @@ def test_light_imports_and_the_no_liquid_variant():
         assert with_liquid.unwrapped.task_kwargs()["fluid"] is True
     finally:
         with_liquid.close()
+
+
+def test_a_files_env_kwargs_win_over_changed_defaults(monkeypatch):
+    """Every task kwarg is recorded (task_kwargs), so an env rebuilt from an old file's
+    env_kwargs runs with the file's values even after the code's defaults change."""
+    env = gym.make(ENV_ID, split="in_domain", obs_mode="state", fluid=False)
+    recorded = {**env.unwrapped.task_kwargs(), "obs_mode": "state"}  # what a file stores
+    env.close()
+    defaults = CupTransportEnv.__init__.__kwdefaults__
+    monkeypatch.setitem(defaults, "robot_init_qpos_noise", 0.5)
+    monkeypatch.setitem(defaults, "fluid_two_way", not recorded["fluid_two_way"])
+    fresh = gym.make(ENV_ID, split="in_domain", obs_mode="state", fluid=False)
+    rebuilt = gym.make(ENV_ID, **recorded)
+    try:
+        assert fresh.unwrapped.task_kwargs()["robot_init_qpos_noise"] == 0.5  # default moved
+        assert rebuilt.unwrapped.task_kwargs() == {k: recorded[k] for k in
+                                                   rebuilt.unwrapped.task_kwargs()}
+    finally:
+        fresh.close()
+        rebuilt.close()

@@ -27,6 +27,9 @@ class Args:
     """The spec file to write (.pt); it stores the two paths relative to its folder."""
     ensemble: bool = True
     """Temporal ensembling; --no-ensemble is the paper's "w/o Ensemble" ablation."""
+    latency_s: float | None = None
+    """Fix the inference latency the asynchronous executor assumes (s; reproducible runs
+    whatever the machine's load). Default: the low level's setting (measured per inference)."""
     goal_rotation: str = "predicted"
     """Goal orientations: the keyframe policy's rotation head ("predicted") or "canonical"
     (a side grasp along the line from the robot base, then the hand's own orientation)."""
@@ -36,6 +39,8 @@ def main(args: Args) -> None:
     # Only a deviation from the low level's stored execution settings is written, so a spec
     # made without --no-ensemble follows whatever the checkpoint was trained with.
     overrides = {} if args.ensemble else {"ensemble": False}
+    if args.latency_s is not None:
+        overrides["latency_s"] = args.latency_s
     path = save_hierarchical_spec(args.out, args.keyframe, args.low_level, args.goal_rotation,
                                   **overrides)
     spec = read_hierarchical_spec(path)

@@ -249,3 +249,41 @@ def test_liquid_sleeps_in_a_still_cup_and_wakes_when_it_moves(
         cup_sim.sleep_after = None
     with pytest.raises(ValueError, match="sleep_after"):
         fluid.PBFFluid(fluid.CupCavity.cylinder(radius=0.03, height=0.08), sleep_after=-1.0)
+
+
+def test_shared_pair_terms_match_the_numpy_kernels(cup_sim: fluid.PBFFluid) -> None:
+    """The pair terms that both layouts share (``fluid/constraints.py``) are the normalised
+    poly6 weight (eq. 2), spiky gradient (eq. 8) and s_corr (eq. 13) of ``fluid._sph``."""
+    import taichi as ti
+
+    from fluid._sph import poly6, spiky_grad_mag
+
+    terms, h = cup_sim.constraints, cup_sim.h
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(200, 3))
+    d *= (rng.uniform(0.05, 1.2, size=200) * h / np.linalg.norm(d, axis=1))[:, None]
+    offsets = ti.Vector.field(3, ti.f32, len(d))
+    results = ti.field(ti.f32, (len(d), 5))
+    offsets.from_numpy(d.astype(np.float32))
+
+    @ti.kernel
+    def evaluate():  # no annotated arguments: this module's annotations are strings
+        for k in range(offsets.shape[0]):
+            w, g, scorr = terms.pair_terms(offsets[k])
+            results[k, 0] = w
+            for a in ti.static(range(3)):
+                results[k, 1 + a] = g[a]
+            results[k, 4] = scorr
+
+    evaluate()
+    out = results.to_numpy()
+    r = np.linalg.norm(d, axis=1)
+    s0, g0 = cup_sim._s0, cup_sim._g0
+    w = poly6(r, h) / s0
+    grad = -(spiky_grad_mag(r, h) / s0 / r)[:, None] * d
+    w_dq = poly6(np.array([0.2 * h]), h)[0] / s0
+    scorr = np.where(r < h, -0.1 / g0 * (w / w_dq) ** 4, 0.0)
+    assert (r > h).any() and (r < h).any()
+    np.testing.assert_allclose(out[:, 0], w, rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(out[:, 1:4], grad, rtol=1e-4, atol=1e-3 * np.abs(grad).max())
+    np.testing.assert_allclose(out[:, 4], scorr, rtol=1e-4, atol=1e-6 * np.abs(scorr).max())

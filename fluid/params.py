@@ -1,0 +1,140 @@
+"""Solver constants derived from the ``PBFFluid`` arguments (plain Python, SI units).
+
+Every Taichi module of the solver reads its compile-time constants from one
+:class:`SolverParams`.  They are Python floats and ints, so the Taichi functions fold them into
+the kernels as constants (an expression such as ``prm.h2 - r2`` subtracts a float32 variable from
+a constant; nothing here is a field).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ._sph import lattice_constants
+
+GRAVITY = 9.81  # m/s^2, along -z of the world frame
+
+
+@dataclass(frozen=True)
+class SolverParams:
+    """Constants of one solver instance (see :class:`fluid.PBFFluid` for the arguments)."""
+
+    # ---- sizes
+    num_envs: int  # E
+    particles_per_env: int  # P; particle i belongs to env i // P
+    num_particles: int  # N = E * P
+    max_substeps: int  # substeps per step are capped at this (and pose slots sized by it)
+    solver_iterations: int  # Jacobi iterations per substep
+    pair_loops: str  # "half" or "full" (see layout_half.py / layout_full.py)
+    is_cpu: bool
+    serial_small_loops: bool  # per-env loops run serially (CPU, few envs: no pool dispatch)
+    # ---- particles and SPH kernels (Macklin & Mueller 2013 eq. (2), (8))
+    spacing: float  # s (m), rest particle spacing
+    h: float  # kernel radius (m)
+    h2: float  # h^2 (m^2)
+    particle_mass: float  # rho_0 s^3 (kg)
+    lattice_sum: float  # S0 = sum_j W(x_j) over the rest lattice (1/m^3); W~ = W / S0
+    lattice_grad2: float  # G0 = sum_j |grad W~(x_j)|^2 over the rest lattice (1/m^2)
+    c_poly6: float  # W~(r) = c_poly6 (h^2 - r^2)^3 (poly6 over S0)
+    c_spiky: float  # grad W~(d) = -c_spiky (h - r)^2 d / r (spiky over S0)
+    # ---- solver (eq. (11), (13), (16), (17))
+    relaxation_eps: float  # epsilon of eq. (11) (1/m^2)
+    scorr_coef: float  # -k / G0 of the artificial pressure, eq. (13)
+    scorr_w_dq: float  # W~(dq) of eq. (13)
+    xsph: float  # XSPH coefficient c of eq. (17)
+    vorticity: float  # confinement epsilon of eq. (16) (m/s); 0 compiles it out
+    margin: float  # particle centres keep this far from every surface (m)
+    max_dp: float  # cap on one iteration's position correction (m)
+    friction: float  # fraction of the tangential displacement removed on outside contacts
+    rest_speed: float  # spilled particles slower than this (m/s) ...
+    rest_substeps: int  # ... for this many substeps in a row are frozen
+    max_speed: float  # m/s, velocity clamp against rare projection spikes
+    # ---- wall density term (tabulated over the wall distance d in [0, h])
+    wall_table_size: int
+    # ---- neighbour search (neighbours.py)
+    max_neighbours: int  # per-particle neighbour list length ("full") / mean pair budget
+    max_candidates: int  # Verlet candidate list length
+    skin: float  # Verlet skin (m): lists hold pairs within h + skin
+    reach: float  # h + skin (m)
+    cell_size_x: float  # grid cell size along x (m); keys are row-contiguous in x
+    cell_size_yz: float  # grid cell size along y and z (m)
+    row_width: int  # cells per key row along x (power of two)
+    rows_yz: int  # key rows along y and along z (power of two)
+    keys_per_env: int
+    num_keys: int  # E * keys_per_env
+    scan_block: int  # block size of the parallel prefix sum ("full" on CUDA)
+    num_scan_blocks: int
+    max_boxes: int  # obstacle boxes per env
+
+    @staticmethod
+    def build(*, num_envs: int, particles_per_env: int, spacing: float, smoothing_ratio: float,
+              solver_iterations: int, max_substeps: int, pair_loops: str, is_cpu: bool,
+              rest_density: float, relaxation: float, scorr_k: float, scorr_dq: float,
+              xsph_viscosity: float, vorticity_epsilon: float, rest_speed: float,
+              rest_substeps: int, max_boxes: int) -> SolverParams:
+        s = float(spacing)
+        h = smoothing_ratio * s
+        s0, g0 = lattice_constants(s, h)
+        c_poly6 = 315.0 / (64.0 * math.pi * h**9) / s0
+        # Verlet candidate lists: every same-env particle within h + skin at the last rebuild.
+        # While no particle has moved more than skin / 2 since (in the world or, when the whole
+        # env is in its cup, in the cup frame), they hold every pair within h, so a substep
+        # only filters them instead of searching the grid.
+        skin = 0.25 * h
+        reach = h + skin
+        # Grid keys: cells wrap modulo row_width in x and rows_yz in y and z (powers of two),
+        # one block of row_width * rows_yz^2 slots per env.  Cells that share a key are 8 cells
+        # (8 reach) apart in y or z or 16 half cells in x, so the distance test alone rejects
+        # them and a search needs no cell check.
+        row_width, rows_yz = 16, 8
+        keys_per_env = row_width * rows_yz**2
+        num_keys = num_envs * keys_per_env
+        block = 256
+        return SolverParams(
+            num_envs=num_envs,
+            particles_per_env=particles_per_env,
+            num_particles=num_envs * particles_per_env,
+            max_substeps=int(max_substeps),
+            solver_iterations=int(solver_iterations),
+            pair_loops=pair_loops,
+            is_cpu=is_cpu,
+            serial_small_loops=is_cpu and num_envs <= 8,
+            spacing=s,
+            h=h,
+            h2=h * h,
+            particle_mass=rest_density * s**3,
+            lattice_sum=s0,
+            lattice_grad2=g0,
+            c_poly6=c_poly6,
+            c_spiky=45.0 / (math.pi * h**6) / s0,
+            relaxation_eps=relaxation * g0,
+            # s_corr = -k (W(r)/W(dq))^n / G0: 1/G0 is the |lambda| that a unit density error
+            # produces in the rest lattice, so k is a fraction of that (scale free).  In raw SI
+            # units the paper's k = 0.1 would be ~1e-6 of lambda at h = 1e-2 m (no effect) or,
+            # in the rho_0 form, scale with h^-6 (explodes).
+            scorr_coef=-scorr_k / g0,
+            scorr_w_dq=c_poly6 * (h * h - (scorr_dq * h) ** 2) ** 3,
+            xsph=float(xsph_viscosity),
+            vorticity=float(vorticity_epsilon),
+            margin=0.5 * s,
+            max_dp=0.5 * s,  # robustness under hard shakes
+            friction=0.5,
+            rest_speed=float(rest_speed),
+            rest_substeps=int(rest_substeps),
+            max_speed=10.0,  # far above robot-induced liquid speeds
+            wall_table_size=64,
+            max_neighbours=64,
+            max_candidates=128,
+            skin=skin,
+            reach=reach,
+            cell_size_x=0.5 * reach,
+            cell_size_yz=reach,  # fewer (y, z) rows to visit per particle
+            row_width=row_width,
+            rows_yz=rows_yz,
+            keys_per_env=keys_per_env,
+            num_keys=num_keys,
+            scan_block=block,
+            num_scan_blocks=(num_keys + block - 1) // block,
+            max_boxes=int(max_boxes),
+        )

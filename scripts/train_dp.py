@@ -5,16 +5,16 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import tyro
 
 from fmb_tasks import cli
-from policies.common.training import RunConfig, train_policy
+from policies.common.training import RunConfig, print_summary, train_policy
 from policies.dp.configuration_dp import DP_PRESETS, DPConfig
 from policies.dp.modeling_dp import DiffusionPolicy
+from policies.periodic_eval import periodic_evaluation
 
 
 @dataclass
@@ -31,9 +31,9 @@ def main(args: Args) -> None:
         raise ValueError("--data needs one or more demo .h5 files or folders")
     cfg = args.dp
     model = DiffusionPolicy(cfg)
-    result = train_policy(model, cfg, args.data, args.run, {})
-    print(json.dumps({"checkpoint": result["checkpoint"], "steps": result["steps"],
-                      "final_loss": result["losses"][-1] if result["losses"] else None}))
+    result = train_policy(model, cfg, args.data, args.run, {},
+                          periodic_evaluation(args.run))
+    print_summary(result)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fmb_tasks import cli
+from policies.common.distributed import is_main_process
 from policies.keyframe.configuration_keyframe import get_config
 from policies.keyframe.dataset import load_samples
 from policies.keyframe.training import format_metrics, split_by_episode, train
@@ -35,6 +36,9 @@ class Args:
     of the training episodes are held out."""
     val_fraction: float = 0.1
     device: str = "cpu"
+    """cpu, or cuda (under torchrun: one GPU per process)."""
+    grad_accumulation: int = 1
+    """Micro-batches per optimizer step in each process (the batch size stays global)."""
 
 
 def main(args: Args) -> None:
@@ -47,8 +51,9 @@ def main(args: Args) -> None:
     print(f"{len(train_samples)} training samples, {len(eval_samples)} held-out samples")
     result = train(config, train_samples, epochs=args.epochs or config.epochs, seed=args.seed,
                    out_dir=args.out, resume=args.resume, eval_samples=eval_samples,
-                   device=args.device, progress=True, log=print)
-    if result.metrics:
+                   device=args.device, progress=True, log=print,
+                   grad_accumulation=args.grad_accumulation)
+    if result.metrics and is_main_process():
         print(format_metrics(result.metrics))
         args.out.mkdir(parents=True, exist_ok=True)  # a resumed, finished run trained nothing
         (args.out / "metrics.json").write_text(json.dumps(result.metrics, indent=2))

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -14,9 +13,10 @@ import tyro
 
 from fmb_tasks import cli
 from policies.common.checkpoint import build_model, config_dict, read_checkpoint
-from policies.common.training import RunConfig, train_policy
+from policies.common.training import RunConfig, print_summary, train_policy
 from policies.ldp.configuration_ldp import LDP_PRESETS, LDPConfig
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
+from policies.periodic_eval import periodic_evaluation
 
 
 @dataclass
@@ -41,9 +41,9 @@ def main(args: Args) -> None:
     vae = build_model(vae_ckpt)
     model = LatentDiffusionPolicy(cfg, vae.cfg)
     model.load_vae(vae.state_dict())
-    result = train_policy(model, cfg, args.data, args.run, config_dict(vae=vae.cfg))
-    print(json.dumps({"checkpoint": result["checkpoint"], "steps": result["steps"],
-                      "final_loss": result["losses"][-1] if result["losses"] else None}))
+    result = train_policy(model, cfg, args.data, args.run, config_dict(vae=vae.cfg),
+                          periodic_evaluation(args.run))
+    print_summary(result)
 
 
 if __name__ == "__main__":

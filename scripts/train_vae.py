@@ -5,14 +5,13 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import tyro
 
 from fmb_tasks import cli
-from policies.common.training import RunConfig, train_vae
+from policies.common.training import RunConfig, print_summary, train_vae
 from policies.vae.configuration_vae import VAE_PRESETS, VAEConfig
 
 
@@ -30,9 +29,8 @@ def main(args: Args) -> None:
         raise ValueError("--data needs one or more demo .h5 files or folders")
     cfg = args.vae
     result = train_vae(cfg, args.data, args.run)
-    print(json.dumps({"checkpoint": result["checkpoint"], "steps": result["steps"],
-                      "reconstruction_on": result["reconstruction_on"],
-                      **result["reconstruction"]}))
+    print_summary(result, reconstruction_on=result["reconstruction_on"],
+                  **result["reconstruction"])
 
 
 if __name__ == "__main__":

@@ -1,24 +1,39 @@
-"""Training loops behind scripts/train_{vae,ldp,dp}.py: AdamW, cosine schedule with warmup,
-EMA (policies), tqdm, TensorBoard when installed, checkpoints (``last.pt`` every
-``save_every`` epochs and at the end) that hold everything needed to resume."""
+"""The training loop behind scripts/train_{vae,ldp,dp,keyframe}.py: AdamW, cosine schedule with
+warm-up, EMA (policies), tqdm, TensorBoard when installed, checkpoints (``last.pt`` every
+``save_every`` epochs and at the end) that hold everything needed to resume, and data
+parallelism over ``torchrun`` processes (``policies.common.distributed``)."""
 
 from __future__ import annotations
 
 import json
 import math
 import random
-from dataclasses import dataclass
+from collections.abc import Callable
+from contextlib import nullcontext
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, TensorDataset
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader, Dataset, TensorDataset
 from tqdm import tqdm
 
-from policies.common.checkpoint import config_dict, read_checkpoint, save_checkpoint
+from policies.common.checkpoint import config_dict, load_file, save_checkpoint
 from policies.common.dataset import ChunkDataset, action_chunks, load_episodes, split_episodes
 from policies.common.diffusion import EMA
+from policies.common.distributed import (
+    DistributedContext,
+    ShardedBatchSampler,
+    barrier,
+    init_distributed,
+    is_main_process,
+    mean_across_processes,
+    shard_generator,
+    shutdown,
+)
 
 
 @dataclass
@@ -30,12 +45,21 @@ class RunConfig:
     eval_every: int = 0  # epochs; 0 = no periodic evaluation through fmb_tasks.evaluation
     eval_num_configs: int = 2
     eval_splits: tuple[str, ...] = ("in_domain",)
+    grad_accumulation: int = 1  # micro-batches per optimizer step in each process
+    device: str = "cpu"  # "cuda": one GPU per torchrun process (LOCAL_RANK)
+
+    def resume_checkpoint(self) -> Path | None:
+        """out/last.pt when resuming and it exists."""
+        last = Path(self.out) / "last.pt"
+        return last if self.resume and last.is_file() else None
 
 
-def seed_everything(seed: int) -> None:
+def seed_everything(seed: int) -> torch.Generator:
+    """Seed Python, numpy and torch; returns a torch generator seeded the same way."""
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
+    return torch.Generator().manual_seed(seed)
 
 
 def cosine_with_warmup(optimizer: torch.optim.Optimizer, warmup: int, total: int):
@@ -75,70 +99,194 @@ class _Logger:
             self.tb.close()
 
 
-def _loop(model, loader: DataLoader, train_cfg, run: RunConfig, policy_type: str,
-          config: dict[str, Any], ema: EMA | None, batch_fn, evaluate_fn=None) -> dict:
+LossFn = Callable[[nn.Module, Any, torch.Generator], dict[str, torch.Tensor]]
+
+
+def print_summary(result: dict, **extra: Any) -> None:
+    """One JSON line (checkpoint, steps, final loss and ``extra``) per job: rank 0 prints it."""
+    if is_main_process():
+        losses = result["losses"]
+        print(json.dumps({"checkpoint": result["checkpoint"], "steps": result["steps"],
+                          "final_loss": losses[-1] if losses else None, **extra}))
+
+
+def default_loss(model: nn.Module, batch: Any, generator: torch.Generator
+                 ) -> dict[str, torch.Tensor]:
+    return model.compute_loss(batch, generator=generator)
+
+
+class _LossModule(nn.Module):
+    """Puts ``loss_fn`` behind ``forward`` so DistributedDataParallel sees the step."""
+
+    def __init__(self, model: nn.Module, loss_fn: LossFn) -> None:
+        super().__init__()
+        self.model, self.loss_fn = model, loss_fn
+
+    def forward(self, batch: Any, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        return self.loss_fn(self.model, batch, generator)
+
+
+@dataclass
+class FitSettings:
+    """What differs between the trainers that share :func:`fit`."""
+
+    policy_type: str
+    config: dict[str, Any]  # stored in the checkpoint; rebuilds the model
+    epochs: int
+    batch_size: int  # the global batch, over all processes and accumulation micro-batches
+    lr: float
+    weight_decay: float
+    seed: int
+    warmup_steps: int = 0
+    grad_clip: float | None = None
+    num_workers: int = 0
+    loss_fn: LossFn = default_loss
+    ema: EMA | None = None
+    evaluate_fn: Callable[[Path, int], dict[str, float]] | None = None
+    resume_from: Path | None = None  # a checkpoint of the same model to continue from
+    unused_parameters: bool = False  # some parameters get no gradient in a step (DDP must know)
+    progress: bool = True
+    extra: dict[str, Any] = field(default_factory=dict)  # more checkpoint entries
+
+
+def fit(model: nn.Module, dataset: Dataset, collate_fn: Callable | None, settings: FitSettings,
+        run: RunConfig) -> dict:
+    """The one training loop: AdamW, cosine schedule with warm-up, optional EMA and gradient
+    clipping, data-parallel over ``torchrun`` processes (``policies.common.distributed``),
+    checkpoints to ``run.out/last.pt`` that resume exactly.  Returns the checkpoint path, the
+    steps and epochs done and the loss of every step (the global batch's mean)."""
+    ctx = init_distributed(run.device)
+    try:
+        return _fit(model, dataset, collate_fn, settings, run, ctx)
+    finally:
+        shutdown(ctx)
+
+
+def _fit(model: nn.Module, dataset: Dataset, collate_fn: Callable | None,
+         settings: FitSettings, run: RunConfig, ctx: DistributedContext) -> dict:
     out = Path(run.out)
+    device = ctx.device(run.device)
+    model.to(device)
+    sampler = ShardedBatchSampler(len(dataset), settings.batch_size, settings.seed,
+                                  ctx.world_size, ctx.rank, run.grad_accumulation)
+    loader = DataLoader(dataset, batch_sampler=sampler, collate_fn=collate_fn,
+                        num_workers=settings.num_workers)
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
-    total = train_cfg.epochs * len(loader)
+    optimizer = torch.optim.AdamW(params, lr=settings.lr, weight_decay=settings.weight_decay)
+    total = settings.epochs * sampler.steps_per_epoch
     if run.max_steps is not None:
         total = min(total, run.max_steps)
-    scheduler = cosine_with_warmup(optimizer, getattr(train_cfg, "warmup_steps", 0), total)
-    epoch, step = 0, 0
+    scheduler = cosine_with_warmup(optimizer, settings.warmup_steps, total)
+    ema = settings.ema
+    step = 0
     last = out / "last.pt"
-    if run.resume and last.is_file():
-        ckpt = read_checkpoint(last)
+    if settings.resume_from is not None:
+        ckpt = load_file(settings.resume_from)
+        kind = ckpt.get("policy_type") if isinstance(ckpt, dict) else None
+        if kind != settings.policy_type or "optimizer" not in ckpt:
+            raise ValueError(f"cannot resume a {settings.policy_type!r} run from "
+                             f"{settings.resume_from}: it is not a {settings.policy_type!r} "
+                             f"training checkpoint (policy type {kind!r})")
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
         if ema is not None and ckpt.get("ema"):
             ema.load_state_dict(ckpt["ema"])
-        epoch, step = ckpt["epoch"], ckpt["step"]
-        torch.set_rng_state(ckpt["rng"])
-    logger = _Logger(out)
+        step = int(ckpt["step"])
+    step_module: nn.Module = _LossModule(model, settings.loss_fn)
+    if ctx.distributed:
+        step_module = DistributedDataParallel(
+            step_module, device_ids=[device.index] if device.type == "cuda" else None,
+            find_unused_parameters=settings.unused_parameters)
+    logger = _Logger(out) if ctx.is_main else None
     history: list[float] = []
+    per_epoch = sampler.steps_per_epoch
 
     def save() -> None:
-        save_checkpoint(last, model, policy_type, config, optimizer=optimizer.state_dict(),
-                        scheduler=scheduler.state_dict(), epoch=epoch, step=step,
-                        ema=ema.state_dict() if ema is not None else None,
-                        rng=torch.get_rng_state())
+        if ctx.is_main:
+            save_checkpoint(last, model, settings.policy_type, settings.config,
+                            optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
+                            epoch=step // per_epoch, step=step, seed=settings.seed,
+                            ema=ema.state_dict() if ema is not None else None,
+                            **settings.extra)
+        barrier(ctx)
 
-    bar = tqdm(total=total, initial=step, desc=f"train {policy_type}", unit="step")
+    bar = tqdm(total=total, initial=step, desc=f"train {settings.policy_type}", unit="step",
+               disable=not (settings.progress and ctx.is_main))
     try:
-        while epoch < train_cfg.epochs and step < total:
+        while step < total:
             model.train()
-            for batch in loader:
-                losses = model.compute_loss(batch_fn(batch))
-                optimizer.zero_grad(set_to_none=True)
-                losses["loss"].backward()
-                optimizer.step()
+            epoch = step // per_epoch
+            sampler.set_epoch(epoch, skip_steps=step - epoch * per_epoch)
+            micro_batches = iter(loader)
+            for _ in range(len(sampler) // run.grad_accumulation):
+                losses = _optimizer_step(step_module, micro_batches, sampler, optimizer,
+                                         params, settings, run, ctx, step, device)
                 scheduler.step()
                 if ema is not None:
                     ema.update(model)
                 step += 1
-                values = {f"train/{k}": float(v.detach()) for k, v in losses.items()}
-                values["train/lr"] = scheduler.get_last_lr()[0]
-                history.append(values["train/loss"])
-                logger.log(step, values)
+                history.append(losses["train/loss"])
+                if logger is not None:
+                    logger.log(step, {**losses, "train/lr": scheduler.get_last_lr()[0]})
                 bar.update()
-                bar.set_postfix(loss=f"{values['train/loss']:.4f}", epoch=epoch)
+                bar.set_postfix(loss=f"{losses['train/loss']:.4f}", epoch=epoch)
                 if step >= total:
                     break
-            epoch += 1
-            if epoch % run.save_every == 0 or epoch >= train_cfg.epochs or step >= total:
+            epochs_done, epoch_done = divmod(step, per_epoch)[0], step % per_epoch == 0
+            if (epoch_done and epochs_done % run.save_every == 0) or step >= total:
                 save()
-            if evaluate_fn is not None and run.eval_every and epoch % run.eval_every == 0:
+            if (settings.evaluate_fn is not None and run.eval_every and epoch_done
+                    and epochs_done % run.eval_every == 0):
                 save()
-                logger.log(step, evaluate_fn(last, epoch))
+                if logger is not None:
+                    logger.log(step, settings.evaluate_fn(last, epochs_done))
+                barrier(ctx)
     finally:
         bar.close()
-        logger.close()
-    return {"checkpoint": str(last), "steps": step, "epochs": epoch, "losses": history}
+        if logger is not None:
+            logger.close()
+    return {"checkpoint": str(last), "steps": step, "epochs": step // per_epoch,
+            "losses": history}
 
 
-def _tensor_batch(batch: list[torch.Tensor]) -> torch.Tensor:
-    return batch[0]
+def _optimizer_step(step_module: nn.Module, micro_batches: Any, sampler: ShardedBatchSampler,
+                    optimizer: torch.optim.Optimizer, params: list[nn.Parameter],
+                    settings: FitSettings, run: RunConfig, ctx: DistributedContext,
+                    step: int, device: torch.device) -> dict[str, float]:
+    """One optimizer step over this process's micro-batches of the global batch; returns the
+    global batch's mean of every loss term."""
+    optimizer.zero_grad(set_to_none=True)
+    sums: dict[str, torch.Tensor] = {}
+    shards = sampler.shards_of_rank()
+    for k, shard in enumerate(shards):
+        batch = _to_device(next(micro_batches), device)
+        generator = shard_generator(settings.seed, step, shard)
+        last_micro = k == len(shards) - 1
+        sync = nullcontext() if last_micro or not ctx.distributed else step_module.no_sync()
+        with sync:
+            losses = step_module(batch, generator)
+            (losses["loss"] / len(shards)).backward()
+        for key, value in losses.items():
+            sums[key] = sums.get(key, 0.0) + value.detach().float() / len(shards)
+    if settings.grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(params, settings.grad_clip)
+    optimizer.step()
+    keys = sorted(sums)
+    means = mean_across_processes(torch.stack([sums[k] for k in keys]).cpu(), ctx)
+    return {f"train/{k}": float(v) for k, v in zip(keys, means)}
+
+
+def _to_device(batch: Any, device: torch.device) -> Any:
+    if device.type == "cpu":
+        return batch
+    if isinstance(batch, torch.Tensor):
+        return batch.to(device)
+    if isinstance(batch, dict):
+        return {k: _to_device(v, device) for k, v in batch.items()}
+    if isinstance(batch, (list, tuple)):
+        return type(batch)(_to_device(v, device) for v in batch)
+    return batch
 
 
 def train_vae(cfg, data: list[Path], run: RunConfig) -> dict:
@@ -153,49 +301,41 @@ def train_vae(cfg, data: list[Path], run: RunConfig) -> dict:
     train_eps, val_eps = split_episodes(episodes, tc.val_fraction, tc.seed)
     chunks = action_chunks(train_eps, cfg.horizon, cfg.action_frame)
     model = ActionVAE(cfg)
-    resuming = run.resume and (Path(run.out) / "last.pt").is_file()
-    augment_gen = torch.Generator().manual_seed(tc.seed + 1)
+    resume_from = run.resume_checkpoint()
     yaw = math.radians(tc.augment_yaw_deg)
     augmenting = tc.augment_shift > 0 or yaw > 0
 
-    def augment(batch: list[torch.Tensor]) -> torch.Tensor:
+    def augment(actions: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         if not augmenting:
-            return batch[0]
-        return rigid_augment(batch[0], tc.augment_shift, yaw, augment_gen)
+            return actions
+        return rigid_augment(actions, tc.augment_shift, yaw, generator)
 
-    if not resuming:
+    if resume_from is None:
         # With augmentation the normalizer spans the moved chunks too.
-        model.action_norm.fit(torch.cat([chunks, augment([chunks])]) if augmenting else chunks)
-    loader = DataLoader(TensorDataset(chunks), batch_size=tc.batch_size, shuffle=True,
-                        generator=torch.Generator().manual_seed(tc.seed))
-    result = _loop(model, loader, tc, run, "vae", config_dict(vae=cfg), None, augment)
+        moved = augment(chunks, torch.Generator().manual_seed(tc.seed + 1))
+        model.action_norm.fit(torch.cat([chunks, moved]) if augmenting else chunks)
+
+    def loss(vae: nn.Module, batch: list[torch.Tensor], generator: torch.Generator
+             ) -> dict[str, torch.Tensor]:
+        return vae.compute_loss(augment(batch[0], generator), generator=generator)
+
+    settings = FitSettings("vae", config_dict(vae=cfg), tc.epochs, tc.batch_size, tc.lr,
+                           tc.weight_decay, tc.seed, loss_fn=loss, resume_from=resume_from)
+    result = fit(model, TensorDataset(chunks), None, settings, run)
     held_out = action_chunks(val_eps, cfg.horizon, cfg.action_frame) if val_eps else chunks
     result["reconstruction"] = reconstruction_errors(model, held_out)
     result["reconstruction_on"] = "held-out demos" if val_eps else "training demos"
-    (Path(run.out) / "reconstruction.json").write_text(json.dumps(
-        {k: result[k] for k in ("reconstruction", "reconstruction_on")}, indent=2))
+    if is_main_process():
+        (Path(run.out) / "reconstruction.json").write_text(json.dumps(
+            {k: result[k] for k in ("reconstruction", "reconstruction_on")}, indent=2))
     return result
 
 
-def _periodic_eval(run: RunConfig):
-    def evaluate_fn(checkpoint: Path, epoch: int) -> dict[str, float]:
-        from fmb_tasks.evaluation import EvalSettings, evaluate
-        from policies.registry import make_policy
-
-        settings = EvalSettings(policy=str(checkpoint), splits=tuple(run.eval_splits),
-                                num_configs=run.eval_num_configs, seeds=(0,), obs_mode="rgbd",
-                                fluid=False)
-        results = evaluate(settings, Path(run.out) / f"eval_epoch{epoch:04d}", make_policy,
-                           videos_per_split=0)
-        return {f"eval/{split}/success_rate": data["summary"]["success_rate"]["mean"]
-                for split, data in results["aggregates"].items()}
-
-    return evaluate_fn
-
-
-def train_policy(model, cfg, data: list[Path], run: RunConfig,
-                 extra_config: dict[str, Any]) -> dict:
-    """Train an LDP or DP ``model`` (already holding its frozen VAE for an LDP)."""
+def train_policy(model, cfg, data: list[Path], run: RunConfig, extra_config: dict[str, Any],
+                 evaluate_fn: Callable[[Path, int], dict[str, float]] | None = None) -> dict:
+    """Train an LDP or DP ``model`` (already holding its frozen VAE for an LDP);
+    ``evaluate_fn(checkpoint, epoch)`` runs every ``run.eval_every`` epochs
+    (``policies.periodic_eval``)."""
     tc = cfg.train
     seed_everything(tc.seed)
     obs = cfg.obs
@@ -203,15 +343,14 @@ def train_policy(model, cfg, data: list[Path], run: RunConfig,
                              image_size=obs.image_size, use_depth=obs.use_depth,
                              instructions=obs.goal_source == "instruction")
     train_eps, _ = split_episodes(episodes, tc.val_fraction, tc.seed)
-    resuming = run.resume and (Path(run.out) / "last.pt").is_file()
-    if not resuming:
+    resume_from = run.resume_checkpoint()
+    if resume_from is None:
         model.fit(train_eps)
     dataset = ChunkDataset(train_eps, model.horizon, obs.n_obs_steps, obs.proprio_history)
-    loader = DataLoader(dataset, batch_size=tc.batch_size, shuffle=True, drop_last=False,
-                        num_workers=tc.num_workers,
-                        generator=torch.Generator().manual_seed(tc.seed))
-    ema = EMA(model, power=tc.ema_power) if tc.ema else None
-    config = {"policy": config_dict(policy=cfg)["policy"], **extra_config}
-    evaluate_fn = _periodic_eval(run) if run.eval_every else None
-    return _loop(model, loader, tc, run, model.policy_type, config, ema, lambda b: b,
-                 evaluate_fn)
+    settings = FitSettings(
+        model.policy_type, {"policy": config_dict(policy=cfg)["policy"], **extra_config},
+        tc.epochs, tc.batch_size, tc.lr, tc.weight_decay, tc.seed,
+        warmup_steps=tc.warmup_steps, num_workers=tc.num_workers,
+        ema=EMA(model, power=tc.ema_power) if tc.ema else None,
+        evaluate_fn=evaluate_fn if run.eval_every else None, resume_from=resume_from)
+    return fit(model, dataset, None, settings, run)

@@ -9,8 +9,7 @@ from typing import Any
 import torch
 
 from policies.keyframe.dataset import GRIPPER_CLOSED, PHASES
-from policies.keyframe.modeling_keyframe import KeyframePolicy
-from policies.keyframe.training import load_checkpoint
+from policies.keyframe.modeling_keyframe import KeyframePolicy, load_checkpoint
 
 
 @dataclass(frozen=True)

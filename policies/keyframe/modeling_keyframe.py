@@ -16,6 +16,7 @@ task phase (before / after the grasp) is one more learned token.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -23,6 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from policies.common.action_repr import rot6d_to_matrix
+from policies.common.checkpoint import is_pretrained_folder, load_file, read_pretrained
 from policies.keyframe.configuration_keyframe import KeyframeConfig
 from policies.keyframe.pointcloud import (
     PointCloud,
@@ -52,6 +54,7 @@ from policies.keyframe.rotation import (
 
 PHASE_COUNT = 2
 GRIPPER_CLASSES = 2
+POLICY_TYPE = "keyframe"
 
 
 class MultiViewTransformer(nn.Module):
@@ -311,3 +314,18 @@ class KeyframePolicy(nn.Module):
 
 def num_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"
+                    ) -> tuple[KeyframePolicy, dict[str, Any]]:
+    """A keyframe policy (eval mode) and its checkpoint, from a training checkpoint file or a
+    pretrained folder; weights only, never code."""
+    path = Path(path)
+    checkpoint = read_pretrained(path) if is_pretrained_folder(path) else load_file(path)
+    kind = checkpoint.get("policy_type") if isinstance(checkpoint, dict) else None
+    if kind != POLICY_TYPE:
+        raise ValueError(f"{path} holds policy type {kind!r}, not {POLICY_TYPE!r}")
+    model = KeyframePolicy(KeyframeConfig.from_dict(checkpoint["config"])).to(device)
+    model.load_state_dict(checkpoint["model"])
+    model.eval()
+    return model, checkpoint

@@ -35,7 +35,6 @@ from policies.hierarchical import (
 )
 from policies.keyframe.configuration_keyframe import get_config
 from policies.keyframe.modeling_keyframe import KeyframePolicy
-from policies.keyframe.training import save_checkpoint as save_keyframe_checkpoint
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
 from policies.registry import make_policy
 
@@ -90,8 +89,9 @@ def _save_low_level(model, path: Path) -> Path:
 def checkpoints(tmp_path_factory, episodes) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("hier")
     torch.manual_seed(0)
-    paths = {"keyframe": save_keyframe_checkpoint(out / "keyframe.pt",
-                                                  KeyframePolicy(KEYFRAME_TINY))}
+    keyframe = KeyframePolicy(KEYFRAME_TINY)
+    save_checkpoint(out / "keyframe.pt", keyframe, "keyframe", keyframe.config.to_dict())
+    paths = {"keyframe": out / "keyframe.pt"}
     for kind in ("ldp", "dp"):
         paths[kind] = _save_low_level(_low_level(kind, episodes), out / f"{kind}.pt")
     paths["ldp_only"] = _save_low_level(_low_level("ldp", episodes, "instruction"),

@@ -29,9 +29,9 @@ from policies.keyframe.dataset import (
     load_samples,
 )
 from policies.keyframe.inference import KeyframePredictor
-from policies.keyframe.modeling_keyframe import KeyframePolicy
+from policies.keyframe.modeling_keyframe import KeyframePolicy, load_checkpoint
 from policies.keyframe.pointcloud import fuse_cameras
-from policies.keyframe.training import load_checkpoint, train
+from policies.keyframe.training import train
 
 SPLIT, CONFIG_INDEX, SEED = "train", 0, 0
 NAME = f"{SPLIT}_cfg{CONFIG_INDEX:02d}_seed{SEED}"

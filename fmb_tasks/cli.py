@@ -11,8 +11,10 @@ from typing import TypeVar
 
 import tyro
 
+from fmb_tasks.ray_backend import RayBackendError
+
 Args = TypeVar("Args")
-USER_ERRORS = (ValueError, OSError, KeyError)
+USER_ERRORS = (ValueError, OSError, KeyError, RayBackendError)
 
 
 def run(main: Callable[[Args], None], args_type: type[Args] | Callable[[], Args]) -> None:

@@ -5,6 +5,11 @@ first and then hands every flag to it unchanged, e.g.::
 
     python -m fmb_tasks.replay --traj-path demos/trajectory.h5 -o rgbd --use-env-states --save-traj
 
+``--backend ray [--ray-address ADDR]`` runs the replay's worker shares (``--num-envs N`` of
+them) as jobs of :func:`fmb_tasks.jobs.run_jobs` on a Ray cluster instead of ManiSkill's local
+process pool. The workers write their shares next to the source file, so on a cluster that path
+must be on a file system every node sees; the driver merges them as ManiSkill does.
+
 Two fixes on top. ManiSkill writes a fresh JSON for the replayed file that keeps only its own
 episode fields; the extra fields of the source episodes (the demo pipeline's ``fmb`` block:
 keyframes, instruction, judge, screening) are copied over, episodes paired by their reset
@@ -16,13 +21,17 @@ copying "the first" one). After the replay we copy step 0's state back from the 
 from __future__ import annotations
 
 import json
+import multiprocessing
 import sys
 import time
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 import h5py
 
 import fmb_tasks  # noqa: F401  (registers the FMB environments with ManiSkill)
+from fmb_tasks.jobs import check_backend, run_jobs
 
 
 def _episodes(json_path: Path) -> list[dict]:
@@ -81,17 +90,85 @@ def carry_episode_metadata(source: Path, replayed: Path) -> int:
     return updated
 
 
-def main(argv: list[str] | None = None) -> None:
-    import multiprocessing as mp
+def split_backend_flags(argv: list[str]) -> tuple[str, str | None, list[str]]:
+    """(backend, ray address, the other flags for ManiSkill's parser)."""
+    backend, address, rest = "local", None, []
+    flags = iter(argv)
+    for flag in flags:
+        name, eq, value = flag.partition("=")
+        if name in ("--backend", "--ray-address"):
+            if not eq:
+                value = next(flags, None)
+                if value is None:
+                    raise ValueError(f"{name} needs a value")
+            if name == "--backend":
+                backend = value
+            else:
+                address = value
+        else:
+            rest.append(flag)
+    check_backend(backend)
+    return backend, address, rest
 
+
+def replay_share(job: tuple[int, tuple]) -> tuple[int, Any]:
+    """One worker's share of a replay: ManiSkill's per-process function, on any backend."""
     from mani_skill.trajectory import replay_trajectory
 
-    args = replay_trajectory.parse_args(sys.argv[1:] if argv is None else argv)
+    index, share_args = job
+    return index, replay_trajectory._main(*share_args)
+
+
+class _RunnerPool:
+    """The part of ``multiprocessing.Pool`` that ManiSkill's replay uses, served by run_jobs."""
+
+    def __init__(self, processes: int, backend: str, address: str | None) -> None:
+        self.processes, self.backend, self.address = processes, backend, address
+
+    def imap(self, func: Callable, shares: Iterable[tuple]) -> Iterator[Any]:
+        jobs = list(enumerate(shares))
+        results: dict[int, Any] = {}
+        run_jobs(jobs, replay_share, self.processes,
+                 lambda job, result: results.__setitem__(*result),
+                 backend=self.backend, ray_address=self.address)
+        return iter(results[k] for k in range(len(jobs)))
+
+    def close(self) -> None:
+        pass
+
+
+class _MultiprocessingOn:
+    """``multiprocessing`` with ``Pool`` running on another backend of run_jobs."""
+
+    def __init__(self, backend: str, address: str | None) -> None:
+        self.backend, self.address = backend, address
+
+    def Pool(self, processes: int) -> _RunnerPool:  # noqa: N802 (multiprocessing's name)
+        return _RunnerPool(processes, self.backend, self.address)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(multiprocessing, name)
+
+
+def main(argv: list[str] | None = None) -> None:
+    from mani_skill.trajectory import replay_trajectory
+
+    backend, address, flags = split_backend_flags(sys.argv[1:] if argv is None else argv)
+    args = replay_trajectory.parse_args(flags)
+    if backend != "local" and args.num_envs < 2:
+        raise ValueError(f"--backend {backend} runs --num-envs worker shares; give "
+                         f"--num-envs 2 or more (got {args.num_envs})")
     # ManiSkill's own CLI does this too: CPU replay with --num-envs > 1 uses worker processes,
     # which must start fresh (and so import this module, registering the FMB tasks again).
-    mp.set_start_method("spawn", force=True)
+    multiprocessing.set_start_method("spawn", force=True)
     started = time.time()
-    replay_trajectory.main(args)
+    local_mp = replay_trajectory.mp
+    if backend != "local":
+        replay_trajectory.mp = _MultiprocessingOn(backend, address)
+    try:
+        replay_trajectory.main(args)
+    finally:
+        replay_trajectory.mp = local_mp
     if not args.save_traj:
         return
     source = Path(args.traj_path)
@@ -105,4 +182,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from fmb_tasks import cli
+
+    cli.run(main, lambda: sys.argv[1:])  # ManiSkill's parser reads the flags in main

@@ -149,6 +149,51 @@ def test_replay_from_env_states_reproduces_observations_and_spill(generated) -> 
         np.testing.assert_allclose(*spill, atol=SPILL_REPLAY_TOLERANCE)
 
 
+def test_replay_through_ray_writes_what_the_local_pool_writes(generated, tmp_path) -> None:
+    """``fmb_tasks.replay --backend ray --num-envs 2``: the two worker shares run as Ray jobs
+    (a real Ray instance on the loopback address) and give the same merged file as ManiSkill's
+    local pool of 2 processes."""
+    ray = pytest.importorskip("ray")
+    from mani_skill.trajectory.merge_trajectory import merge_trajectories
+
+    from fmb_tasks import replay
+
+    out, _ = generated
+    sources = {}
+    for backend in ("local", "ray"):
+        folder = tmp_path / backend
+        folder.mkdir()
+        merge_trajectories(str(folder / "two.h5"), [str(out / "trajectory.h5")] * 2)
+        sources[backend] = folder / "two.h5"
+    flags = ["--use-env-states", "-o", "rgbd", "--save-traj", "--num-envs", "2"]
+    local = subprocess.run([sys.executable, "-m", "fmb_tasks.replay", "--traj-path",
+                            str(sources["local"]), *flags],
+                           capture_output=True, text=True, timeout=900)
+    assert local.returncode == 0, local.stderr[-2000:]
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             _node_ip_address="127.0.0.1")
+    try:
+        replay.main(["--traj-path", str(sources["ray"]), *flags, "--backend", "ray"])
+    finally:
+        ray.shutdown()
+    files = {b: list(sources[b].parent.glob("two.rgbd.pd_joint_pos.*.h5")) for b in sources}
+    assert [len(f) for f in files.values()] == [1, 1], files
+    metas = [json.loads(f[0].with_suffix(".json").read_text())["episodes"] for f in files.values()]
+    assert len(metas[0]) == 2 and metas[0] == metas[1]
+    with h5py.File(files["local"][0]) as a, h5py.File(files["ray"][0]) as b:
+        for traj in ("traj_0", "traj_1"):
+            for cam in ("front_camera", "hand_camera"):
+                for channel in ("rgb", "depth"):
+                    np.testing.assert_array_equal(
+                        a[traj]["obs"]["sensor_data"][cam][channel][:],
+                        b[traj]["obs"]["sensor_data"][cam][channel][:])
+            np.testing.assert_array_equal(a[traj]["actions"][:], b[traj]["actions"][:])
+    with pytest.raises(ValueError, match="--num-envs 2 or more"):
+        replay.main(["--traj-path", str(sources["ray"]), "-o", "rgbd", "--backend", "ray"])
+    with pytest.raises(ValueError, match=r"valid: \['local', 'ray'\]"):
+        replay.main(["--traj-path", str(sources["ray"]), "--backend", "slurm"])
+
+
 # Measured on the test's episode: 0.05% (front) and 1.0% (wrist) of depth pixels differ, nearly
 # all after the grasp; RGB differs by 0.002 and 0.047 grey levels on average; the replayed
 # spill equals the recorded one at every step. The bounds leave a few times that.

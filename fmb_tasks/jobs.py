@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
+import sys
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -70,11 +72,37 @@ def run_jobs(jobs: Iterable[Job], work: Callable[[Job], Result], num_workers: in
                                       f"{len(unfinished)} jobs did not finish") from error
 
 
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def worker_threads(num_workers: int) -> int:
+    """Math-library threads per worker process: the machine's cores shared out."""
+    return max(1, (os.cpu_count() or 1) // num_workers)
+
+
+def limit_threads(threads: int) -> None:
+    """Worker initializer: at most ``threads`` OpenMP/BLAS threads in this process, unless the
+    user chose a number (``OMP_NUM_THREADS`` set before the run).
+
+    N workers that each start one torch thread per core oversubscribe the machine, and OpenMP
+    threads that spin-wait for cores others hold make a policy's inference many times slower:
+    a load that depends on the number of workers, which a fixed-latency executor then runs
+    into at every step."""
+    if os.environ.get("OMP_NUM_THREADS"):
+        threads = int(os.environ["OMP_NUM_THREADS"])
+    for name in THREAD_VARIABLES:
+        os.environ.setdefault(name, str(threads))
+    torch = sys.modules.get("torch")  # already imported: set its pool too
+    if torch is not None:
+        torch.set_num_threads(threads)
+
+
 def _run_pool(unfinished: list[Job], work: Callable[[Job], Result], num_workers: int,
               on_result: Callable[[Job, Result], None]) -> None:
     """Run ``unfinished`` in one pool, removing each job from it as its result is handled."""
     with ProcessPoolExecutor(max_workers=min(num_workers, len(unfinished)),
-                             mp_context=mp.get_context("spawn")) as pool:
+                             mp_context=mp.get_context("spawn"), initializer=limit_threads,
+                             initargs=(worker_threads(num_workers),)) as pool:
         queue = list(unfinished)
         running: dict[Future, Job] = {}
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from fmb_tasks.jobs import JsonlLog, WorkerDiedError, run_jobs
+from fmb_tasks.jobs import JsonlLog, WorkerDiedError, run_jobs, worker_threads
 
 
 def _square_or_die(job: tuple[int, str]) -> int:
@@ -26,6 +26,27 @@ def _square_or_die(job: tuple[int, str]) -> int:
 def _always_die(job: int) -> int:
     os.kill(os.getpid(), signal.SIGKILL)
     return job
+
+
+def _threads(job: int) -> tuple[int, str]:
+    import torch
+
+    return torch.get_num_threads(), os.environ.get("OMP_NUM_THREADS", "")
+
+
+def test_workers_share_the_cores_for_math_threads(monkeypatch) -> None:
+    """Each of N workers gets cores // N torch threads (oversubscribed OpenMP threads spin
+    and slow inference many times over); a number the user set is kept."""
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    seen: list[tuple[int, str]] = []
+    run_jobs([0, 1], _threads, num_workers=2, on_result=lambda job, value: seen.append(value))
+    share = worker_threads(2)
+    assert share == max(1, (os.cpu_count() or 1) // 2)
+    assert seen == [(share, str(share))] * 2
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")  # torch caps it at the cores; 2 is safe
+    seen.clear()
+    run_jobs([0, 1], _threads, num_workers=2, on_result=lambda job, value: seen.append(value))
+    assert seen == [(min(2, os.cpu_count() or 1), "2")] * 2
 
 
 def test_a_killed_worker_is_replaced_and_its_job_rerun(tmp_path: Path) -> None:

@@ -1,6 +1,7 @@
 """Parameters, median latency per inference and peak memory of LDP and DP, side by side.
 
     python -m scripts.bench_inference --preset cpu --repeats 20
+    python -m scripts.bench_inference --preset proprio --repeats 50
 
 Prints one JSON line: per model params, median ms per inference (observation encoding, all
 DDIM steps and, for LDP, the VAE decoder; batch 1), peak memory (CUDA: max allocated; CPU:
@@ -31,7 +32,8 @@ from policies.vae.configuration_vae import VAE_PRESETS
 @dataclass
 class Args:
     preset: str = "paper"
-    """paper or cpu."""
+    """An LDP/DP preset: paper, cpu or proprio (proprio pairs with the cpu VAE, as the shipped
+    model does)."""
     repeats: int = 10
     warmup: int = 2
     device: str = "cuda" if torch.cuda.is_available() else "cpu"
@@ -98,8 +100,9 @@ def main(args: Args) -> None:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     with torch.no_grad():
-        ldp = measure(_fitted(LatentDiffusionPolicy(LDP_PRESETS[args.preset],
-                                                    VAE_PRESETS[args.preset]), args.device), args)
+        vae = VAE_PRESETS.get(args.preset, VAE_PRESETS["cpu"])
+        ldp = measure(_fitted(LatentDiffusionPolicy(LDP_PRESETS[args.preset], vae), args.device),
+                      args)
         dp = measure(_fitted(DiffusionPolicy(DP_PRESETS[args.preset]), args.device), args)
     print(json.dumps({"preset": args.preset, "device": args.device,
                       "threads": torch.get_num_threads(), "ldp": ldp, "dp": dp,

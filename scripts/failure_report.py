@@ -24,7 +24,7 @@ from fmb_tasks.jobs import JsonlLog
 @dataclass
 class Args:
     log: tyro.conf.Positional[Path]
-    """An evaluation's episodes.jsonl."""
+    """An evaluation's episodes.jsonl, or the --out folder of scripts/eval.py holding it."""
     contact_sheet: Path | None = None
     """Also write a PNG of the failed trials' snapshot strips, labelled with what failed."""
     max_trials: int = 24
@@ -32,10 +32,11 @@ class Args:
 
 
 def main(args: Args) -> None:
-    if not args.log.is_file():
-        raise FileNotFoundError(f"no evaluation log {args.log} (scripts/eval.py writes "
+    log = args.log / "episodes.jsonl" if args.log.is_dir() else args.log
+    if not log.is_file():
+        raise FileNotFoundError(f"no evaluation log {log} (scripts/eval.py writes "
                                 f"episodes.jsonl in its --out folder)")
-    records = list(JsonlLog(args.log, key=lambda r: (r["split"], r["seed"],
+    records = list(JsonlLog(log, key=lambda r: (r["split"], r["seed"],
                                                      r["config_index"])).load().values())
     print(failure_table(failure_modes(records)))
     if args.contact_sheet is not None:

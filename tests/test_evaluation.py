@@ -232,3 +232,8 @@ def test_failed_trials_keep_frames_and_make_a_contact_sheet(tmp_path):
     assert "1 of 1 failed trials" in out.stdout
     image = cv2.imread(str(sheet))
     assert image.shape[0] > strip.shape[0] and image.shape[1] == strip.shape[1]
+    # The evaluation's --out folder works as well as its log.
+    by_folder = subprocess.run([sys.executable, "scripts/failure_report.py",
+                                str(tmp_path / "eval")], capture_output=True, text=True,
+                               timeout=300)
+    assert by_folder.returncode == 0 and "| in_domain | 1 | 0 |" in by_folder.stdout

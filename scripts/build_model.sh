@@ -24,7 +24,7 @@ resume=()
 $py -m scripts.train_keyframe --data "$data/episodes" --config cpu --epochs 20 \
     --out "$runs/keyframe" "${resume[@]}"
 $py scripts/make_hierarchical.py --keyframe "$runs/keyframe/last.pt" \
-    --low-level "$runs/ldp/last.pt" --goal-rotation canonical \
+    --low-level "$runs/ldp/last.pt" --goal-rotation canonical --latency-s 0.05 \
     --out "$runs/hierarchy.pt"
 manifest=()
 [ -f "$runs/manifest.json" ] && manifest=(--manifest "$runs/manifest.json")

@@ -1,24 +1,38 @@
 """Merge evaluation runs into one table, methods as rows and splits as blocks (paper Table I).
 
-    python scripts/make_table.py runs/*/results.json
+    python scripts/make_table.py runs/*/results.json [--out docs/table1.md]
 """
 
 from __future__ import annotations
 
-import sys
+from dataclasses import dataclass
 from pathlib import Path
 
+import tyro
+
+from fmb_tasks import cli
 from fmb_tasks.evaluation import merge_tables
 
 
-def main(paths: list[str]) -> None:
-    if not paths:
-        raise SystemExit("usage: python scripts/make_table.py RESULTS.json [RESULTS.json ...]")
-    missing = [p for p in paths if not Path(p).is_file()]
+@dataclass
+class Args:
+    results: tyro.conf.Positional[list[Path]]
+    """results.json files of scripts/eval.py runs (or their --out folders)."""
+    out: Path | None = None
+    """Also write the table to this Markdown file."""
+
+
+def main(args: Args) -> None:
+    paths = [p / "results.json" if p.is_dir() else p for p in args.results]
+    missing = [str(p) for p in paths if not p.is_file()]
     if missing:
-        raise SystemExit(f"no such results file: {', '.join(missing)}")
-    print(merge_tables([Path(p) for p in paths]))
+        raise FileNotFoundError(f"no such results file: {', '.join(missing)}")
+    table = merge_tables(paths)
+    print(table)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(table + "\n")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    cli.run(main, Args)

@@ -150,7 +150,11 @@ def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
 def test_make_table_cli_rejects_missing_files(tmp_path):
     out = subprocess.run([sys.executable, "scripts/make_table.py", str(tmp_path / "x.json")],
                          capture_output=True, text=True)
-    assert out.returncode != 0 and "no such results file" in out.stderr
+    assert out.returncode == 2 and "no such results file" in out.stderr
+    assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    usage = subprocess.run([sys.executable, "scripts/make_table.py", "--help"],
+                           capture_output=True, text=True)
+    assert usage.returncode == 0 and "results.json" in usage.stdout
 
 
 class _WritesAFileWhenUnpickled:

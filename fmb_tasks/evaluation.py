@@ -312,9 +312,15 @@ def evaluate(settings: EvalSettings, out: Path, make_policy: Callable[..., Any],
     return results
 
 
-def merge_tables(result_files: list[Path]) -> str:
-    """One comparison table (methods as rows, splits as blocks) from several results.json."""
+def merge_tables(result_files: list[Path], names: list[str] | None = None) -> str:
+    """One comparison table (methods as rows, splits as blocks) from several results.json;
+    ``names`` (one per file) replace the methods' own names."""
     runs = [json.loads(Path(p).read_text()) for p in result_files]
+    if names:
+        if len(names) != len(runs):
+            raise ValueError(f"{len(names)} names for {len(runs)} results files; give one "
+                             f"name per file")
+        runs = [{**run, "method": name} for run, name in zip(runs, names)]
     splits = [s for s in EVAL_SPLITS if any(s in r["aggregates"] for r in runs)]
     lines = ["| method | SR (%) ↑ | OE (rad·s) ↓ | MTA (°) ↓ | TS (m²/s⁶) ↓ |",
              "|---|---|---|---|---|"]

@@ -5,7 +5,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import tyro
@@ -18,6 +18,8 @@ from fmb_tasks.evaluation import merge_tables
 class Args:
     results: tyro.conf.Positional[list[Path]]
     """results.json files of scripts/eval.py runs (or their --out folders)."""
+    names: list[str] = field(default_factory=list)
+    """Row names, one per results file, in the same order (default: each run's policy)."""
     out: Path | None = None
     """Also write the table to this Markdown file."""
 
@@ -27,7 +29,7 @@ def main(args: Args) -> None:
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"no such results file: {', '.join(missing)}")
-    table = merge_tables(paths)
+    table = merge_tables(paths, args.names or None)
     print(table)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -145,6 +145,11 @@ def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
 
     table = merge_tables([tmp_path / "a" / "results.json", tmp_path / "b" / "results.json"])
     assert table.count("| scripted |") == 5 and "**ood_scene**" in table
+    named = merge_tables([tmp_path / "a" / "results.json", tmp_path / "b" / "results.json"],
+                         ["scripted A", "scripted B"])
+    assert "| scripted A |" in named and "| scripted B |" in named
+    with pytest.raises(ValueError, match="one name per file"):
+        merge_tables([tmp_path / "a" / "results.json"], ["x", "y"])
 
 
 def test_make_table_cli_rejects_missing_files(tmp_path):

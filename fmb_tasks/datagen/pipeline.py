@@ -33,7 +33,7 @@ import numpy as np
 from fmb_tasks import ENV_ID, data_home
 from fmb_tasks.datagen.grasp_planning import plan_grasps
 from fmb_tasks.datagen.judges import JUDGES, make_judge
-from fmb_tasks.datagen.planner import TransportPlanner
+from fmb_tasks.datagen.planner import CARRY_TIMINGS, TransportPlanner, planner_settings
 from fmb_tasks.datagen.recording import (
     ExecutionRecord,
     check_obs_mode,
@@ -62,6 +62,7 @@ class GenerationSettings:
     num_episodes: int = 10
     seed: int = 0
     filter: bool = True  # tilt and fluid screens; False gives the "w/o Traj. Filter" set
+    carry_timing: str = "fluid-aware"  # planner.CARRY_TIMINGS; "kinematic": no tilt bound
     judge: str = "geometric"
     judge_url: str | None = None
     judge_model: str | None = None
@@ -85,6 +86,9 @@ class GenerationSettings:
             raise ValueError("grasps_to_plan and max_executions must be >= 1")
         if self.fluid_state_every < 1:
             raise ValueError(f"fluid_state_every must be >= 1, got {self.fluid_state_every}")
+        if self.carry_timing not in CARRY_TIMINGS:
+            raise ValueError(f"unknown carry timing {self.carry_timing!r}; valid: "
+                             f"{', '.join(CARRY_TIMINGS)}")
 
     def episode(self, index: int) -> tuple[int, int]:
         """(config_index, seed) of episode ``index``: configs cycle, seeds are unique."""
@@ -139,7 +143,7 @@ class DemoGenerator:
         self.env = gym.make(ENV_ID, **settings.env_kwargs())
         with observations_off(self.env):
             self.env.reset(seed=0, options={"config_index": 0})
-        self.planner = TransportPlanner(self.env)
+        self.planner = TransportPlanner(self.env, planner_settings(settings.carry_timing))
         self.judge = make_judge(settings.judge, settings.judge_url, settings.judge_model,
                                 timeout=settings.judge_timeout)
         self.screen = ScreenSettings(enabled=settings.filter)
@@ -341,16 +345,20 @@ def merge_episodes(out: Path, logs: list[EpisodeLog]) -> Path | None:
 
 
 def default_out(settings: GenerationSettings) -> Path:
-    """``$FMB_DATA_DIR/demos/<split>-<obs mode>[-<size>]``."""
+    """``$FMB_DATA_DIR/demos/<split>-<obs mode>[-<size>][-kinematic][-unfiltered]``."""
     size = f"-{settings.image_size}" if settings.obs_mode in ("rgbd", "pointcloud") else ""
-    return data_home.data_dir() / "demos" / f"{settings.split}-{settings.obs_mode}{size}"
+    timing = "-kinematic" if settings.carry_timing == "kinematic" else ""
+    screens = "" if settings.filter else "-unfiltered"
+    return (data_home.data_dir() / "demos"
+            / f"{settings.split}-{settings.obs_mode}{size}{timing}{screens}")
 
 
 def _check_settings(out: Path, settings: GenerationSettings) -> None:
     manifest = data_home.read_manifest(out)
     if manifest is None:
         return
-    previous = manifest["settings"]
+    # A setting added after a dataset was made has its default there.
+    previous = json.loads(json.dumps(asdict(GenerationSettings()))) | manifest["settings"]
     mine = json.loads(json.dumps(asdict(settings)))
     changed = sorted(k for k in mine if k != "num_episodes" and previous.get(k) != mine[k])
     if changed:

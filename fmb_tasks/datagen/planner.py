@@ -59,6 +59,21 @@ def _default_carry() -> TimingLimits:
                         smoothing_time=0.25)
 
 
+def _kinematic_carry() -> TimingLimits:
+    """The carry timed for the arm alone: joint velocity, acceleration and jerk limits, no
+    bound on the liquid's surface tilt or the hand's jerk.  A planner that knows nothing of
+    the liquid (the paper's cuRobo) produces such motions; the screens then have to catch the
+    ones that spill."""
+    return TimingLimits(joint_velocity=0.5 * PANDA_VELOCITY,
+                        joint_acceleration=0.25 * PANDA_ACCELERATION,
+                        max_joint_jerk=40.0, smoothing_time=0.2)
+
+
+#: How the transport is timed: ``fluid-aware`` (surface-tilt and hand-jerk bounds, the
+#: default) or ``kinematic`` (arm limits only, the "w/o Traj. Filter" ablation's planner).
+CARRY_TIMINGS = ("fluid-aware", "kinematic")
+
+
 @dataclass(frozen=True)
 class PlannerSettings:
     pregrasp_distance: float = 0.08  # m back along the approach
@@ -73,6 +88,16 @@ class PlannerSettings:
     max_steps: int = 290  # control steps the whole plan may take (the episode has 300)
     free_limits: TimingLimits = field(default_factory=_default_free)
     carry_limits: TimingLimits = field(default_factory=_default_carry)
+
+
+def planner_settings(carry_timing: str = "fluid-aware") -> PlannerSettings:
+    """Planner settings with the transport timed as ``carry_timing`` (see CARRY_TIMINGS)."""
+    if carry_timing not in CARRY_TIMINGS:
+        raise ValueError(f"unknown carry timing {carry_timing!r}; valid: "
+                         f"{', '.join(CARRY_TIMINGS)}")
+    if carry_timing == "kinematic":
+        return PlannerSettings(carry_limits=_kinematic_carry())
+    return PlannerSettings()
 
 
 @dataclass

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import h5py
 import numpy as np
@@ -77,6 +77,21 @@ def test_one_episode_is_generated_screened_and_recorded(generated) -> None:
     assert manifest["split"] == "train" and manifest["counts"] == {"episodes": 1, "accepted": 1}
     assert manifest["settings"]["obs_mode"] == "rgbd" and len(manifest["runs"]) == 2
     assert "obs/sensor_data/hand_camera/rgb" in manifest["observations"]
+
+
+def test_carry_timing_names_its_folder_and_old_datasets_still_resume(tmp_path) -> None:
+    kinematic = replace(SETTINGS, carry_timing="kinematic", filter=False)
+    assert pipeline.default_out(kinematic).name == "train-rgbd-64-kinematic-unfiltered"
+    assert pipeline.default_out(SETTINGS).name == "train-rgbd-64"
+    with pytest.raises(ValueError, match="valid: fluid-aware, kinematic"):
+        replace(SETTINGS, carry_timing="fast").validate()
+    # A dataset made before the setting existed has the default carry timing.
+    old = {k: v for k, v in json.loads(json.dumps(asdict(SETTINGS))).items()
+           if k != "carry_timing"}
+    (tmp_path / "manifest.json").write_text(json.dumps({"settings": old}))
+    pipeline._check_settings(tmp_path, SETTINGS)
+    with pytest.raises(ValueError, match=r"different settings \(carry_timing\)"):
+        pipeline._check_settings(tmp_path, replace(SETTINGS, carry_timing="kinematic"))
 
 
 def test_maniskill_tools_read_the_demos(generated) -> None:

@@ -90,3 +90,20 @@ def test_bad_inputs_raise() -> None:
         _limits(max_surface_tilt_deg=60.0)
     with pytest.raises(ValueError, match="zero length"):
         CartesianPath(np.zeros((3, 3)))
+
+
+def test_kinematic_carry_is_faster_and_leaves_the_surface_tilt_unbounded() -> None:
+    from fmb_tasks.datagen.planner import planner_settings
+
+    curve = _carry_curve()
+    s = np.linspace(0, curve.length, 60)
+    joints = np.concatenate([curve(s), np.zeros((len(s), 4))], axis=1)  # a 7-joint path
+    aware = planner_settings("fluid-aware").carry_limits
+    kinematic = planner_settings("kinematic").carry_limits
+    careful = time_parametrize(s, joints, aware, DT, cartesian=curve)
+    fast = time_parametrize(s, joints, kinematic, DT, cartesian=curve)
+    assert careful.peak["surface_tilt_deg"] <= aware.max_surface_tilt_deg + 1e-6
+    assert fast.peak["surface_tilt_deg"] > 2 * aware.max_surface_tilt_deg
+    assert fast.duration < careful.duration
+    with pytest.raises(ValueError, match="valid: fluid-aware, kinematic"):
+        planner_settings("fast")

@@ -64,9 +64,9 @@ def _kinematic_carry() -> TimingLimits:
     bound on the liquid's surface tilt or the hand's jerk.  A planner that knows nothing of
     the liquid (the paper's cuRobo) produces such motions; the screens then have to catch the
     ones that spill."""
-    return TimingLimits(joint_velocity=0.5 * PANDA_VELOCITY,
-                        joint_acceleration=0.25 * PANDA_ACCELERATION,
-                        max_joint_jerk=40.0, smoothing_time=0.2)
+    return TimingLimits(joint_velocity=PANDA_VELOCITY,
+                        joint_acceleration=0.5 * PANDA_ACCELERATION,
+                        max_joint_jerk=200.0, smoothing_time=0.05)
 
 
 #: How the transport is timed: ``fluid-aware`` (surface-tilt and hand-jerk bounds, the

@@ -33,6 +33,7 @@ from fmb_tasks import cli
 GRAVITY = 9.81
 ALIASES = {"substep": "max_substep_dt", "xsph": "xsph_viscosity", "iterations":
            "solver_iterations"}
+INTEGER_OPTIONS = ("solver_iterations",)
 DT = 0.005  # s, one step of the host (the env's physics step)
 
 
@@ -44,6 +45,8 @@ class Args:
     spacing: float = 0.005
     acceleration: float = 2.0
     decay_seconds: float = 2.0
+    amplitude: float = 0.005  # m, the sideways move that starts the free decay
+    tilt: bool = True  # also measure the steady-acceleration surface tilt
 
 
 def parse_variant(text: str) -> tuple[str, dict[str, Any]]:
@@ -55,7 +58,7 @@ def parse_variant(text: str) -> tuple[str, dict[str, Any]]:
         if not eq:
             raise ValueError(f"variant {text!r}: each item must be KEY=VALUE (or 'base')")
         key = ALIASES.get(key, key)
-        options[key] = int(value) if key == "solver_iterations" else float(value)
+        options[key] = int(value) if key in INTEGER_OPTIONS else float(value)
     return text, options
 
 
@@ -82,7 +85,7 @@ def free_decay(sim: fluid.PBFFluid, args: Args) -> dict[str, float]:
     from scipy.optimize import curve_fit
 
     state = sim.state_dict()
-    amplitude, t_move = 0.005, 0.1
+    amplitude, t_move = args.amplitude, 0.1
     times, com = [], []
     for k in range(int((t_move + args.decay_seconds) / DT)):
         t = (k + 1) * DT
@@ -92,6 +95,7 @@ def free_decay(sim: fluid.PBFFluid, args: Args) -> dict[str, float]:
         x = x[np.isfinite(x[:, 0])]
         times.append(t)
         com.append(float(x[:, 0].mean()) - x_cup)
+    spilled = float(sim.spilled_fraction()[0])
     sim.load_state_dict(state)
     t, y = np.array(times), np.array(com)
     keep = t > t_move + 0.02
@@ -111,7 +115,16 @@ def free_decay(sim: fluid.PBFFluid, args: Args) -> dict[str, float]:
             "theory_hz": omega0 / (2 * math.pi),
             "damping_ratio": decay / omega_n,
             "fit_rms_over_amplitude": float(np.sqrt(np.mean((ring(t, *params) - y) ** 2))
-                                            / max(abs(a), 1e-12))}
+                                            / max(abs(a), 1e-12)),
+            "spilled_fraction": spilled}
+
+
+def is_clean_decay(slosh: dict[str, float]) -> bool:
+    """Whether the free decay is a damped oscillation at all: no liquid left the cup and a
+    damped cosine explains the centre of mass (an unstable setting boils over or drifts, and
+    a fit to that returns numbers that mean nothing)."""
+    return (slosh["spilled_fraction"] < 1e-3 and slosh["fit_rms_over_amplitude"] < 0.2
+            and slosh["damping_ratio"] > 0)
 
 
 def _column_slope(x_local: np.ndarray, radius: float, spacing: float) -> float:
@@ -154,7 +167,9 @@ def main(args: Args) -> None:
     rows = []
     for name, options in variants:
         sim = _settled(args, options)
-        rows.append((name, free_decay(sim, args), steady_tilt(sim, args)))
+        tilt = steady_tilt(sim, args) if args.tilt else {"tilt_deg": math.nan,
+                                                          "theory_deg": math.nan}
+        rows.append((name, free_decay(sim, args), tilt))
         slosh, tilt = rows[-1][1:]
         print(f"{name}: {slosh} {tilt}", flush=True)
     print(f"\ncylinder R = {args.radius * 100:.1f} cm, fill {args.fill * 100:.1f} cm, spacing "
@@ -163,9 +178,10 @@ def main(args: Args) -> None:
           f"{'tilt (deg)':>10} {'theory':>7}")
     for name, slosh, tilt in rows:
         error = slosh["frequency_hz"] / slosh["theory_hz"] - 1
-        print(f"{name:>28} {slosh['frequency_hz']:>8.2f} {slosh['theory_hz']:>7.2f} "
-              f"{error:>+7.1%} {slosh['damping_ratio']:>6.3f} {tilt['tilt_deg']:>10.2f} "
-              f"{tilt['theory_deg']:>7.2f}")
+        decay = (f"{slosh['frequency_hz']:>8.2f} {slosh['theory_hz']:>7.2f} {error:>+7.1%} "
+                 f"{slosh['damping_ratio']:>6.3f}" if is_clean_decay(slosh) else
+                 f"{'unstable: spilled ' + format(slosh['spilled_fraction'], '.1%'):>31}")
+        print(f"{name:>28} {decay} {tilt['tilt_deg']:>10.2f} {tilt['theory_deg']:>7.2f}")
 
 
 if __name__ == "__main__":

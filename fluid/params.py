@@ -25,7 +25,10 @@ class SolverParams:
     particles_per_env: int  # P; particle i belongs to env i // P
     num_particles: int  # N = E * P
     max_substeps: int  # substeps per step are capped at this (and pose slots sized by it)
-    solver_iterations: int  # Jacobi iterations per substep
+    solver_iterations: int  # Jacobi iterations per substep (scheme "pbf")
+    scheme: str  # "pbf" (position projection) or "wcsph" (pressure force, layout_wcsph.py)
+    sound_speed: float  # c (m/s) of the "wcsph" equation of state
+    artificial_viscosity: float  # Monaghan's alpha ("wcsph")
     pair_loops: str  # "half" or "full" (see layout_half.py / layout_full.py)
     is_cpu: bool
     serial_small_loops: bool  # per-env loops run serially (CPU, few envs: no pool dispatch)
@@ -70,6 +73,7 @@ class SolverParams:
     @staticmethod
     def build(*, num_envs: int, particles_per_env: int, spacing: float, smoothing_ratio: float,
               solver_iterations: int, max_substeps: int, pair_loops: str, is_cpu: bool,
+              scheme: str, sound_speed: float, artificial_viscosity: float,
               rest_density: float, relaxation: float, scorr_k: float, scorr_dq: float,
               xsph_viscosity: float, vorticity_epsilon: float, rest_speed: float,
               rest_substeps: int, max_boxes: int) -> SolverParams:
@@ -97,6 +101,9 @@ class SolverParams:
             num_particles=num_envs * particles_per_env,
             max_substeps=int(max_substeps),
             solver_iterations=int(solver_iterations),
+            scheme=scheme,
+            sound_speed=float(sound_speed),
+            artificial_viscosity=float(artificial_viscosity),
             pair_loops=pair_loops,
             is_cpu=is_cpu,
             serial_small_loops=is_cpu and num_envs <= 8,

@@ -37,6 +37,7 @@ from .geometry import (
 )
 from .layout_full import FullPairLoops
 from .layout_half import HalfPairLoops
+from .layout_wcsph import WcsphPairLoops
 from .neighbours import NeighbourGrid
 from .params import SolverParams
 from .particles import FROZEN, IN_CUP, INACTIVE, REDUCE_COLUMNS, SPILLED, ParticleFields
@@ -49,6 +50,10 @@ __all__ = ["PBFFluid"]
 SLEEP_DISTANCE = 1e-4  # m
 SLEEP_ANGLE = 2e-3  # rad; above float32 quaternion noise
 PAIR_LOOPS = ("auto", "half", "full")
+SCHEMES = ("pbf", "wcsph")
+# XSPH per substep: PBF needs it against its projection jitter; WCSPH's artificial viscosity
+# does that job, and XSPH at its ~4x more substeps would double the slosh damping.
+DEFAULT_XSPH = {"pbf": 0.01, "wcsph": 0.0}
 
 
 def _to_numpy(x: Any) -> NDArray[np.float64]:
@@ -101,9 +106,20 @@ class PBFFluid:
             The body-frame origin is the outer bottom, so this is also the base thickness
             (when it is <= 0 the base is taken as ``wall_thickness`` thick).
         solver_iterations: PBF Jacobi iterations per substep.
+        scheme: "pbf" (default): Macklin & Mueller's position-based fluid. "wcsph": weakly
+            compressible SPH, the pressure a force from p = rho_0 c^2 (rho / rho_0 - 1)
+            (``layout_wcsph.py``), about 2x the cost at c = 5 m/s, with far less numerical
+            slosh damping (``docs/liquid.md``); CPU ("half" pair loops) only. Its substep is
+            also capped by the acoustic CFL condition 0.4 h / c.
+        sound_speed: c (m/s) of the "wcsph" equation of state; the hydrostatic compression at
+            depth d is g d / c^2 (2.7% at 7 cm for the default 5 m/s).
+        artificial_viscosity: Monaghan's alpha of the "wcsph" scheme (the kinematic
+            viscosity it adds is about alpha c h / 10); below ~0.03 the liquid does not
+            settle at this resolution.
         max_substep_dt: cap on the substep (s); keeps gravity compression per substep small.
         smoothing_ratio: kernel radius h / s.
-        xsph_viscosity: XSPH coefficient c (dimensionless, weights normalised to sum ~1).
+        xsph_viscosity: XSPH coefficient c (dimensionless, weights normalised to sum ~1);
+            None: 0.01 with scheme "pbf", 0 with "wcsph" (``DEFAULT_XSPH``).
         vorticity_epsilon: vorticity confinement strength (m/s), 0 = off (default). Each
             liquid particle is accelerated by epsilon * (N x omega), omega the SPH curl of the
             velocity and N the unit gradient of |omega| (Macklin & Mueller 2013, eq. 15-16),
@@ -146,9 +162,12 @@ class PBFFluid:
         cavity_offset: float | ArrayLike = 0.0,
         *,
         solver_iterations: int = 3,
+        scheme: str = "pbf",
+        sound_speed: float = 5.0,
+        artificial_viscosity: float = 0.04,
         max_substep_dt: float = 1.0 / 300.0,
         smoothing_ratio: float = 2.0,
-        xsph_viscosity: float = 0.01,
+        xsph_viscosity: float | None = None,
         vorticity_epsilon: float = 0.0,
         relaxation: float = 0.05,
         scorr_k: float = 0.1,
@@ -171,6 +190,12 @@ class PBFFluid:
         if not math.isfinite(s) or s <= 0:
             raise ValueError(f"particle_spacing must be finite and > 0 (m), got {s}")
         cavities = _cavity_list(cavity, E, s)
+        if scheme not in SCHEMES:
+            raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+        if xsph_viscosity is None:
+            xsph_viscosity = DEFAULT_XSPH[scheme]
+        if not (sound_speed > 0 and artificial_viscosity >= 0):
+            raise ValueError("sound_speed must be > 0 (m/s) and artificial_viscosity >= 0")
         if solver_iterations < 1 or max_substeps < 1 or max_substep_dt <= 0:
             raise ValueError("solver_iterations, max_substeps must be >= 1; max_substep_dt > 0")
         if smoothing_ratio < 1.2 or smoothing_ratio > 3.0:
@@ -189,13 +214,18 @@ class PBFFluid:
         if pair_loops == "half" and self.arch != ti.cpu:
             raise ValueError('pair_loops="half" runs on one CPU thread; use "full" or "auto" '
                              f"with device={device!r}")
+        if scheme == "wcsph" and pair_loops != "half":
+            raise ValueError('scheme="wcsph" runs on the "half" pair loops (CPU) only; use '
+                             f'scheme="pbf" with pair_loops={pair_loops!r}')
         self.pair_loops = pair_loops
         self.half = pair_loops == "half"
         self.device = device
         self.num_envs = E
         self.cavities = cavities
         self.spacing = s
-        self.max_substep_dt = float(max_substep_dt)
+        # WCSPH is explicit: its substep obeys the acoustic CFL condition dt <= 0.4 h / c.
+        self.max_substep_dt = float(max_substep_dt) if scheme == "pbf" else min(
+            float(max_substep_dt), 0.4 * smoothing_ratio * s / sound_speed)
         self.max_substeps = int(max_substeps)
         self.fill_height = _per_env(fill_height, E, "fill_height")
         self._check_fill(self.fill_height, range(E))
@@ -216,6 +246,7 @@ class PBFFluid:
         prm = SolverParams.build(
             num_envs=E, particles_per_env=self.P, spacing=s, smoothing_ratio=smoothing_ratio,
             solver_iterations=solver_iterations, max_substeps=max_substeps,
+            scheme=scheme, sound_speed=sound_speed, artificial_viscosity=artificial_viscosity,
             pair_loops=pair_loops, is_cpu=self.arch == ti.cpu, rest_density=self.rest_density,
             relaxation=relaxation, scorr_k=scorr_k, scorr_dq=scorr_dq,
             xsph_viscosity=xsph_viscosity, vorticity_epsilon=vorticity_epsilon,
@@ -233,6 +264,8 @@ class PBFFluid:
         self.constraints = PBFConstraints(prm, self.particles, self.geometry)
         self.grid = NeighbourGrid(prm, self.particles, self.geometry)
         layout = HalfPairLoops if self.half else FullPairLoops
+        if scheme == "wcsph":
+            layout = WcsphPairLoops
         self.loops: SubstepLoops = layout(prm, self.particles, self.geometry, self.grid,
                                           self.constraints)
         self.pos, self.vel = self.particles.pos, self.particles.vel

@@ -1,0 +1,156 @@
+"""``scheme="wcsph"``: weakly compressible SPH with symplectic Euler, on the half pair lists.
+
+PBF projects positions onto the density constraint; each projection is an inelastic collision
+at the particle scale, and a coarse liquid loses its slosh energy into that jitter
+(``docs/liquid.md``).  Here the pressure is a force instead: Monaghan's WCSPH (1994, 2005)
+with a linear equation of state p / rho_0 = c^2 max(rho / rho_0 - 1, 0), the symmetric
+pressure gradient, Monaghan's artificial viscosity alpha, and symplectic Euler
+(v += dt a(x, v); x += dt v), which keeps the energy of an undamped oscillation bounded.
+
+A substep: neighbour lists at x (``substep.py``, with a prediction that does not move the
+particle), a density pass (rho_i and the pressure term p_i / rho_i^2), a force pass (pressure,
+viscosity, the wall's virtual particles at the wall density Psi~ and gravity) that advances the
+velocity and position, the boundary projection as a safety net, then the shared velocity
+bookkeeping (impulse on the cup, spill and freeze) and XSPH.  Kernels are the PBF solver's
+normalised ones (``constraints.py``), so m_j grad W_ij / rho_0 is grad W~_ij.
+"""
+
+# No ``from __future__ import annotations``: Taichi reads kernel and function annotations.
+import taichi as ti
+
+from .layout_half import HalfPairLoops
+from .params import GRAVITY
+from .particles import FROZEN, IN_CUP, INACTIVE, SPILLED
+
+
+@ti.data_oriented
+class WcsphPairLoops(HalfPairLoops):
+    """WCSPH on the half layout's pair lists and partial sums (CPU, one serial launch)."""
+
+    @ti.func
+    def predict_and_find_neighbours(self, s: ti.i32, dt: ti.f32, inv_c):
+        """Neighbour search at the current positions; records the free motion (gravity only)
+        for the impulse bookkeeping and the wall distance at the substep's start pose."""
+        P = ti.static(self.prm.particles_per_env)
+        pt = self.particles
+        ti.loop_config(serialize=True)
+        for i in range(self.prm.num_particles):
+            st = pt.state[i]
+            e = i // P
+            self.grid.cell_key[i] = -1
+            if st != INACTIVE:
+                p = pt.pos[i]
+                if st != FROZEN:
+                    v = pt.vel[i]
+                    v[2] -= GRAVITY * dt
+                    pt.predicted_free[i] = p + dt * v
+                    p, d, nw = self.geometry.project(p, pt.pos[i], st, e, s)
+                    pt.wall_dist[i] = d
+                    pt.wall_normal[i] = nw
+                pt.predicted[i] = p
+                self.grid.bin(i, st, e, p, s, inv_c)
+        self.grid.update(s, inv_c)
+
+    @ti.func
+    def pair_passes(self, s: ti.i32, dt: ti.f32):
+        self.build_pair_lists()
+        self.density_pass()
+        self.force_pass(s, dt)
+        self.update_velocities(s, dt)
+        if ti.static(self.prm.xsph > 0 or self.prm.vorticity > 0):
+            self.xsph_and_commit()
+        else:
+            self.commit()
+        if ti.static(self.prm.vorticity > 0):
+            self.vorticity_confinement(dt)
+
+    @ti.func
+    def commit(self):
+        """x_i = x*_i, v_i = the updated velocity, without a pair loop (no XSPH)."""
+        pt = self.particles
+        zero = ti.Vector([0.0, 0.0, 0.0])
+        ti.loop_config(serialize=True)
+        for k in range(self.prm.num_particles):
+            if self.is_row(k):
+                i = self.grid.row_particle[k]
+                self.terms.commit_velocity(i, pt.state[i], pt.vel_raw[i], zero, zero,
+                                           pt.predicted[i])
+
+    @ti.func
+    def density_pass(self):
+        """rho~_i = sum_j W~_ij + Psi~(d_i) and q_i = p_i / (rho_0 rho~_i^2) into ``lam``."""
+        pt = self.particles
+        terms = self.terms
+        grid = self.grid
+        pf = ti.static(pt.predicted)
+        c2 = ti.static(self.prm.sound_speed ** 2)
+        ti.loop_config(serialize=True)
+        for k in range(self.prm.num_particles):
+            if self.is_row(k):
+                i = grid.row_particle[k]
+                pi = pf[i]
+                rho = terms.poly6(0.0) + self.partial_rho[i]
+                for p in range(self.pair_start[k], self.pair_start[k + 1]):
+                    j = self.pair_j[p]
+                    dv = pi - pf[j]
+                    r2 = dv.dot(dv)
+                    g = ti.Vector([0.0, 0.0, 0.0])
+                    w = 0.0
+                    if r2 < self.prm.h2:
+                        w = terms.poly6(r2)
+                        if r2 > 1e-14:
+                            g = terms.spiky_grad(dv, ti.sqrt(r2))
+                    self.pair_grad[p] = g
+                    rho += w
+                    self.partial_rho[j] += w
+                self.partial_rho[i] = 0.0
+                st = pt.state[i]
+                if st == IN_CUP and pt.wall_dist[i] < self.prm.h:
+                    rho += terms.wall_table(terms.wall_density_table, pt.wall_dist[i])
+                q = 0.0
+                if st == IN_CUP or st == SPILLED:
+                    q = c2 * ti.max(rho - 1.0, 0.0) / (rho * rho)
+                pt.lam[i] = q
+
+    @ti.func
+    def force_pass(self, s: ti.i32, dt: ti.f32):
+        """a_i = -sum_j (q_i + q_j + Pi_ij) grad W~_ij - 2 q_i grad Psi~ + g, then
+        v_i += dt a_i, x_i + dt v_i projected onto the boundary into ``predicted``."""
+        pt = self.particles
+        terms = self.terms
+        grid = self.grid
+        pf = ti.static(pt.predicted)
+        visc = ti.static(self.prm.artificial_viscosity * self.prm.sound_speed * self.prm.h)
+        eta2 = ti.static(0.01 * self.prm.h2)
+        ti.loop_config(serialize=True)
+        for k in range(self.prm.num_particles):
+            if self.is_row(k):
+                i = grid.row_particle[k]
+                st = pt.state[i]
+                qi = pt.lam[i]
+                vi = pt.vel[i]
+                pi = pf[i]
+                acc = self.partial_vec[i]
+                for p in range(self.pair_start[k], self.pair_start[k + 1]):
+                    j = self.pair_j[p]
+                    dx = pi - pf[j]
+                    vr = (vi - pt.vel[j]).dot(dx)
+                    pij = 0.0
+                    if vr < 0.0:  # approaching: Monaghan's viscosity (1992), mu_ij < 0
+                        pij = -visc * vr / (dx.dot(dx) + eta2)
+                    term = -(qi + pt.lam[j] + pij) * self.pair_grad[p]
+                    acc += term
+                    self.partial_vec[j] -= term
+                self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])
+                if st == IN_CUP or st == SPILLED:
+                    if st == IN_CUP and pt.wall_dist[i] < self.prm.h:
+                        gw = terms.wall_table(terms.wall_gradient_table, pt.wall_dist[i])
+                        acc -= 2.0 * qi * gw * pt.wall_normal[i]
+                    acc[2] -= GRAVITY
+                    v = vi + dt * acc
+                    x = pt.pos[i] + dt * v
+                    xn, d, nw = self.geometry.project(x, pt.pos[i], st,
+                                                      i // self.prm.particles_per_env, s + 1)
+                    pt.wall_dist[i] = d
+                    pt.wall_normal[i] = nw
+                    pf[i] = xn

@@ -1,0 +1,145 @@
+"""Checks of a liquid against linear sloshing theory, through the public ``PBFFluid`` API.
+
+An upright cylinder of inner radius R filled to depth d:
+
+* **first slosh mode** (``first_mode_hz``): w^2 = g k tanh(k d), k = 1.8412 / R, the first
+  antisymmetric mode of an upright cylinder.  ``free_decay`` moves the cup sideways (half
+  cosine) and stops it; a damped cosine fitted to the liquid's centre of mass relative to the
+  cup gives the frequency and the damping ratio zeta.  Water in a cup this size has zeta of
+  about 0.01.
+* **steady-acceleration surface** (``steady_tilt``): under a constant horizontal acceleration
+  a the free surface tilts by atan(a / g).  The slope is that of volume-based column heights
+  (particles per slab over the slab's chord), averaged over a steady window.
+
+Used by ``benchmarks/fluid_fidelity.py`` and the theory tests; nothing here is timed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .pbf import PBFFluid
+
+GRAVITY = 9.81  # m/s^2
+
+
+def first_mode_hz(radius: float, depth: float) -> float:
+    """Linear theory's first antisymmetric slosh frequency (Hz) of an upright cylinder."""
+    k = 1.8412 / radius
+    return math.sqrt(GRAVITY * k * math.tanh(k * depth)) / (2 * math.pi)
+
+
+def surface_tilt_deg(acceleration: float) -> float:
+    """Equilibrium free-surface tilt (deg) under a steady horizontal acceleration (m/s^2)."""
+    return math.degrees(math.atan(acceleration / GRAVITY))
+
+
+def _pose(x: float = 0.0) -> NDArray[np.float64]:
+    return np.array([[x, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
+
+
+def depth(sim: PBFFluid, radius: float) -> float:
+    """Liquid depth (m) of env 0 from its particle count, as if at rest in a cylinder."""
+    return float(sim.num_active()[0]) * sim.spacing**3 / (math.pi * radius**2)
+
+
+@dataclass(frozen=True)
+class Decay:
+    frequency_hz: float
+    theory_hz: float
+    damping_ratio: float
+    fit_rms_over_amplitude: float  # how well one damped cosine explains the motion
+    spilled_fraction: float
+
+    @property
+    def clean(self) -> bool:
+        """Whether this was a damped oscillation at all: no liquid left the cup and one damped
+        cosine explains the centre of mass (an unstable setting boils over or drifts, and a
+        fit to that returns numbers that mean nothing)."""
+        return (self.spilled_fraction < 1e-3 and self.fit_rms_over_amplitude < 0.2
+                and self.damping_ratio > 0)
+
+
+def free_decay(sim: PBFFluid, radius: float, amplitude: float = 0.005,
+               seconds: float = 2.0, dt: float = 0.005) -> Decay:
+    """Ring-down of the first mode of env 0 (cup at the origin, upright, settled): the cup
+    moves ``amplitude`` metres along x over 0.1 s (half cosine) and stops.  The solver's state
+    is restored afterwards."""
+    from scipy.optimize import curve_fit
+
+    state = sim.state_dict()
+    t_move = 0.1
+    times, com = [], []
+    for k in range(int((t_move + seconds) / dt)):
+        t = (k + 1) * dt
+        x_cup = amplitude * 0.5 * (1 - math.cos(math.pi * min(t / t_move, 1.0)))
+        sim.step(_pose(x_cup), dt)
+        x = sim.positions()[0]
+        x = x[np.isfinite(x[:, 0])]
+        times.append(t)
+        com.append(float(x[:, 0].mean()) - x_cup)
+    spilled = float(sim.spilled_fraction()[0])
+    theory = first_mode_hz(radius, depth(sim, radius))
+    sim.load_state_dict(state)
+    t, y = np.array(times), np.array(com)
+    keep = t > t_move + 0.02
+    t, y = t[keep] - t[keep][0], y[keep]
+
+    def ring(t: NDArray, a: float, decay: float, omega: float, phase: float,
+             offset: float) -> NDArray:
+        return a * np.exp(-decay * t) * np.cos(omega * t + phase) + offset
+
+    guess = [float(np.abs(y - y.mean()).max()), 1.0, 2 * math.pi * theory, 0.0,
+             float(y.mean())]
+    params, _ = curve_fit(ring, t, y, p0=guess, maxfev=20000)
+    a, decay, omega_d, _, _ = params
+    omega_n = math.hypot(omega_d, decay)
+    rms = float(np.sqrt(np.mean((ring(t, *params) - y) ** 2)) / max(abs(a), 1e-12))
+    return Decay(frequency_hz=abs(omega_d) / (2 * math.pi), theory_hz=theory,
+                 damping_ratio=decay / omega_n, fit_rms_over_amplitude=rms,
+                 spilled_fraction=spilled)
+
+
+def column_slope(x_local: NDArray, radius: float, spacing: float) -> float:
+    """Slope dz/dx of the free surface from particle positions in the cup frame: the height
+    of each slab along x is its particle volume over its chord area."""
+    edges = np.arange(-radius + spacing, radius - spacing + 1e-9, spacing)
+    centres, heights = [], []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        inside = (x_local[:, 0] >= lo) & (x_local[:, 0] < hi)
+        c = 0.5 * (lo + hi)
+        centres.append(c)
+        heights.append(inside.sum() * spacing**2 / (2.0 * math.sqrt(radius**2 - c**2)))
+    return float(np.polyfit(centres, heights, 1)[0])
+
+
+def steady_tilt(sim: PBFFluid, radius: float, acceleration: float = 2.0,
+                dt: float = 0.005) -> tuple[float, float]:
+    """(surface tilt in degrees, mean x force of the liquid on the cup in N) of env 0 under a
+    horizontal acceleration ramped in over 0.3 s, averaged over 0.9-1.5 s.  The solver's
+    state is restored afterwards."""
+    state = sim.state_dict()
+    a, ramp = acceleration, 0.3
+
+    def position(t: float) -> float:
+        if t < ramp:
+            return a * t**3 / (6 * ramp)
+        return a * ramp**2 / 6 + a * ramp / 2 * (t - ramp) + 0.5 * a * (t - ramp) ** 2
+
+    slopes, forces = [], []
+    for k in range(int(1.5 / dt)):
+        t = (k + 1) * dt
+        x_cup = position(t)
+        sim.step(_pose(x_cup), dt)
+        if t > 0.9:
+            x = sim.positions()[0]
+            x = x[np.isfinite(x[:, 0])]
+            x[:, 0] -= x_cup
+            slopes.append(column_slope(x, radius, sim.spacing))
+            forces.append(float(sim.cup_wrench()[0, 0]))
+    sim.load_state_dict(state)
+    return math.degrees(math.atan(-float(np.mean(slopes)))), float(np.mean(forces))

@@ -1,0 +1,95 @@
+"""The "wcsph" scheme against linear sloshing theory on three cylinders, and its robustness.
+
+Tolerances are the liquid-fidelity targets where this scheme meets them: first mode within 5%
+of w^2 = g k tanh(k d), steady-acceleration surface within 1 deg of atan(a / g), the cup
+feeling -m a.  The default PBF scheme misses them at this resolution (mode 9-14% fast, surface
+1.9-3 deg short, zeta 0.16-0.22; ``docs/liquid.md``), so these tests are specific to the
+pressure-force scheme.  Its damping ratio is bounded at 0.11 (measured 0.06-0.11, falling
+with the cup's radius); water's is about 0.01 and the issue's target 0.05.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import fluid
+from fluid import validation
+
+SPACING = 0.005  # m, the env's default resolution
+DT = 0.005  # s, the env's physics step
+CUPS = [(0.025, 0.06), (0.035, 0.07), (0.04, 0.09)]  # (inner radius, fill) in m
+REST = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
+
+
+def _cavity(radius: float, fill: float) -> fluid.CupCavity:
+    return fluid.CupCavity.cylinder(radius=radius, height=fill + 0.05, wall_thickness=0.003)
+
+
+@pytest.fixture(scope="module")
+def wcsph() -> fluid.PBFFluid:
+    """One solver (one compile) sized for the largest cup; the tests swap cups in."""
+    big = _cavity(*CUPS[-1])
+    capacity = len(big.lattice_fill(CUPS[-1][1], SPACING))
+    return fluid.PBFFluid(big, num_envs=1, fill_height=CUPS[-1][1], particle_spacing=SPACING,
+                          cavity_offset=0.004, scheme="wcsph", particle_capacity=capacity,
+                          profile_capacity=64)
+
+
+def _settle(sim: fluid.PBFFluid, radius: float, fill: float, seconds: float = 1.0,
+            rim: float | None = None) -> None:
+    sim.set_cavities(_cavity(radius, fill) if rim is None else _cavity(radius, rim - 0.05),
+                     0.004)
+    sim.reset(REST, fill_height=fill)
+    for _ in range(int(seconds / DT)):
+        sim.step(REST, DT)
+
+
+@pytest.mark.parametrize("radius,fill", CUPS)
+def test_first_mode_damping_and_surface_tilt_follow_theory(wcsph, radius, fill) -> None:
+    _settle(wcsph, radius, fill)
+    decay = validation.free_decay(wcsph, radius, amplitude=0.005, seconds=1.5, dt=DT)
+    assert decay.clean, decay
+    assert abs(decay.frequency_hz / decay.theory_hz - 1) < 0.05, decay
+    assert 0 < decay.damping_ratio < 0.11, decay
+    a = 2.0
+    tilt, force_x = validation.steady_tilt(wcsph, radius, acceleration=a, dt=DT)
+    assert abs(tilt - validation.surface_tilt_deg(a)) < 1.0, tilt
+    mass = float(wcsph.liquid_mass()[0])
+    assert abs(force_x + mass * a) < 0.05 * mass * a, (force_x, -mass * a)
+    assert wcsph.spilled_fraction()[0] == 0.0
+
+
+def test_settles_and_holds_through_a_hard_shake(wcsph) -> None:
+    radius, fill = 0.035, 0.03  # the PBF shake test's cup: 7 cm of freeboard
+    _settle(wcsph, radius, fill, rim=0.10)
+    n0 = int(wcsph.num_active()[0])
+    # A weakly compressible liquid never comes fully to rest: its particles keep an acoustic
+    # jitter (about 0.09 m/s on average here, against PBF's 0.02). Bounded, not growing.
+    assert float(np.linalg.norm(wcsph.velocities()[0][:n0], axis=1).mean()) < 0.15
+    cavity = wcsph.cavities[0]
+    worst = -1.0
+    for k in range(120):
+        t = (k + 1) * DT
+        # 2 cm at 2 Hz (3 m/s^2) and +-0.25 rad at 1.5 Hz about y, enveloped over 0.2 s.
+        env = 0.5 * (1 - math.cos(math.pi * min(t / 0.2, 1.0)))
+        q = fluid.axis_angle_quat([0, 1, 0], env * 0.25 * math.sin(2 * math.pi * 1.5 * t))
+        pose = np.concatenate([[env * 0.02 * math.sin(2 * math.pi * 2 * t), 0.0, 0.0], q])[None]
+        wcsph.step(pose, DT)
+        x = wcsph.positions()[0][:n0]
+        assert np.isfinite(x).all()
+        local = (x - pose[0, :3]) @ fluid.quat_to_matrix(q)
+        local[:, 2] -= 0.004
+        worst = max(worst, float(cavity.sdf(local, open_top=True).max()))
+    assert worst < 1e-4, worst  # every particle centre stays inside the cavity
+    assert wcsph.spilled_fraction()[0] == 0.0
+
+
+def test_scheme_choices_are_checked() -> None:
+    cav = _cavity(0.035, 0.05)
+    with pytest.raises(ValueError, match=r"scheme must be one of \('pbf', 'wcsph'\)"):
+        fluid.PBFFluid(cav, fill_height=0.05, scheme="sph")
+    with pytest.raises(ValueError, match='runs on the "half" pair loops'):
+        fluid.PBFFluid(cav, fill_height=0.05, scheme="wcsph", pair_loops="full")

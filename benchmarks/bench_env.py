@@ -34,13 +34,17 @@ class Args:
     cups_per_family: int = 3
     compare_original_visuals: bool = True
     """Also time the camera modes with the original robot meshes."""
+    liquid_schemes: list[str] = field(default_factory=lambda: ["pbf"])
+    """Liquid solvers to time (fluid.SCHEMES), each beside the others in the same run."""
 
 
 def env_steps_per_second(obs_mode: str, steps: int, liquid: bool,
-                         robot_visuals: str = "light") -> tuple[float, float]:
+                         robot_visuals: str = "light",
+                         liquid_scheme: str = "pbf") -> tuple[float, float]:
     """(control steps/s, seconds per reset) of one CPU env."""
     env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode=obs_mode,
-                   control_mode="pd_joint_delta_pos", fluid=liquid, robot_visuals=robot_visuals)
+                   control_mode="pd_joint_delta_pos", fluid=liquid, robot_visuals=robot_visuals,
+                   liquid_scheme=liquid_scheme)
     env.reset(seed=0)
     start = time.perf_counter()
     for seed in (1, 2, 3):  # every reset of a single env rebuilds the scene
@@ -76,15 +80,18 @@ def asset_build_seconds(per_family: int) -> dict[str, dict[str, float]]:
 
 
 def main(args: Args) -> None:
-    runs = [(mode, liquid, "light") for mode in args.obs_modes for liquid in (False, True)]
+    first, *others = args.liquid_schemes
+    runs = [(mode, liquid, "light", first) for mode in args.obs_modes for liquid in (False, True)]
+    runs += [(mode, True, "light", scheme) for mode in args.obs_modes for scheme in others]
     if args.compare_original_visuals:
-        runs += [(mode, liquid, "original") for mode in args.obs_modes if mode != "state"
+        runs += [(mode, liquid, "original", first) for mode in args.obs_modes if mode != "state"
                  for liquid in (False, True)]
     results = {}
-    for mode, liquid, visuals in runs:
+    for mode, liquid, visuals, scheme in runs:
         robot = " (original robot meshes)" if visuals == "original" else ""
-        name = f"{mode}{'+liquid' if liquid else ''}{robot}"
-        results[name] = env_steps_per_second(mode, args.steps, liquid, visuals)
+        solver = f" ({scheme})" if liquid and len(args.liquid_schemes) > 1 else ""
+        name = f"{mode}{'+liquid' if liquid else ''}{solver}{robot}"
+        results[name] = env_steps_per_second(mode, args.steps, liquid, visuals, scheme)
     rates = {name: rate for name, (rate, _) in results.items()}
     base = next(iter(rates.values()))
     print("| obs mode | control steps/s | ratio to the first row | reset s |\n|---|---|---|---|")

@@ -59,7 +59,7 @@ Solver (``PBFFluid``)
 """
 
 from .cavity import CupCavity
-from .pbf import PBFFluid
+from .pbf import SCHEMES, PBFFluid
 from .pose import axis_angle_quat, quat_to_matrix, slerp
 
-__all__ = ["CupCavity", "PBFFluid", "axis_angle_quat", "quat_to_matrix", "slerp"]
+__all__ = ["SCHEMES", "CupCavity", "PBFFluid", "axis_angle_quat", "quat_to_matrix", "slerp"]

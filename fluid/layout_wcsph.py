@@ -45,6 +45,11 @@ class WcsphPairLoops(HalfPairLoops):
                     v[2] -= GRAVITY * dt
                     pt.predicted_free[i] = p + dt * v
                     p, d, nw = self.geometry.project(p, pt.pos[i], st, e, s)
+                    if st == IN_CUP and self.geometry.to_local(p, e, s)[2] > \
+                            self.geometry.rim_height[e]:
+                        # No wall above the rim: its nearest "wall" is the lip, and virtual
+                        # particles there would hold back liquid pouring over it.
+                        d = 1.0
                     pt.wall_dist[i] = d
                     pt.wall_normal[i] = nw
                 pt.predicted[i] = p

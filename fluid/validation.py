@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .cavity import CupCavity
 from .pbf import PBFFluid
 
 GRAVITY = 9.81  # m/s^2
@@ -143,3 +144,59 @@ def steady_tilt(sim: PBFFluid, radius: float, acceleration: float = 2.0,
             forces.append(float(sim.cup_wrench()[0, 0]))
     sim.load_state_dict(state)
     return math.degrees(math.atan(-float(np.mean(slopes)))), float(np.mean(forces))
+
+
+# ------------------------------------------------------------------ static tilt and spill
+def _segment_area(radius: NDArray, bound: NDArray) -> NDArray:
+    """Area of the part x <= bound of discs of the given radii (vectorised)."""
+    a = np.clip(bound / np.maximum(radius, 1e-12), -1.0, 1.0)
+    cut = radius**2 * np.arccos(a) - a * radius * radius * np.sqrt(1.0 - a * a)
+    return np.pi * radius**2 - cut
+
+
+def retained_volume(cavity: CupCavity, tilt_rad: float, slices: int = 4000) -> float:
+    """Most liquid (m^3) the cavity holds at rest when tilted by ``tilt_rad``: the part below
+    the level plane through the rim's lowest point (integrated slice by slice over z)."""
+    z = (np.arange(slices) + 0.5) * cavity.rim_height / slices
+    dz = cavity.rim_height / slices
+    s, c = math.sin(tilt_rad), math.cos(tilt_rad)
+    if s < 1e-12:
+        return cavity.volume_below(cavity.rim_height)
+    # The cavity is symmetric, so take the tilt that makes cup-frame up (s, 0, c): the lowest
+    # rim point is at x = -R_rim, level c H - s R_rim, and in the slice at height z the liquid
+    # fills x s + z c <= c H - s R_rim.
+    level = c * cavity.rim_height - s * cavity.rim_radius
+    bound = (level - z * c) / s
+    return float(np.sum(_segment_area(cavity.radius_at(z), bound)) * dz)
+
+
+def spill_fraction_expected(cavity: CupCavity, fill: float, tilt_rad: float) -> float:
+    """Fraction of a fill (m above the floor) that runs out when the cup is tilted statically
+    by ``tilt_rad`` and the liquid comes to rest."""
+    volume = cavity.volume_below(fill)
+    return max(0.0, 1.0 - retained_volume(cavity, tilt_rad) / volume)
+
+
+def spill_onset_deg(cavity: CupCavity, fill: float) -> float:
+    """Smallest static tilt (deg) at which the equilibrium surface reaches the rim; for a
+    cylinder of radius R, rim H and fill h (surface clear of the floor), atan((H - h) / R)."""
+    volume = cavity.volume_below(fill)
+    lo, hi = 0.0, math.pi / 2
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if retained_volume(cavity, mid) >= volume else (lo, mid)
+    return math.degrees(lo)
+
+
+def static_tilt_spill(sim: PBFFluid, tilt_deg: float, ramp_seconds: float = 1.5,
+                      hold_seconds: float = 1.5, dt: float = 0.005) -> float:
+    """Spilled fraction of env 0 after its cup (upright at the origin, settled) is tilted
+    about y by ``tilt_deg`` along a smooth ramp and held there."""
+    steps = int((ramp_seconds + hold_seconds) / dt)
+    for k in range(steps):
+        t = (k + 1) * dt
+        u = min(t / ramp_seconds, 1.0)
+        angle = math.radians(tilt_deg) * (u * u * (3.0 - 2.0 * u))  # smoothstep
+        pose = np.array([[0.0, 0.0, 0.0, math.cos(angle / 2), 0.0, math.sin(angle / 2), 0.0]])
+        sim.step(pose, dt)
+    return float(sim.spilled_fraction()[0])

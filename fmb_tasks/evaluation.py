@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from fluid import SCHEMES as LIQUID_SCHEMES
 from fmb_tasks import ENV_ID
 from fmb_tasks.contact_sheet import snapshot_steps, thumbnail, write_strip
 from fmb_tasks.episode import recorded, run_episode
@@ -37,6 +38,7 @@ class EvalSettings:
     obs_mode: str = "state"
     max_steps: int = 300
     fluid: bool = True
+    liquid_scheme: str = "pbf"  # the env's liquid solver (fluid.SCHEMES)
     # Camera resolution (px, square) of rgbd / pointcloud observations: a policy trained on
     # demos recorded at one size should be evaluated at it. None = the env's default (128).
     image_size: int | None = None
@@ -57,6 +59,9 @@ class EvalSettings:
             raise ValueError(f"num_configs must be in 1..50, got {self.num_configs}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"need one or more distinct seeds, got {list(self.seeds)}")
+        if self.liquid_scheme not in LIQUID_SCHEMES:
+            raise ValueError(f"unknown liquid_scheme {self.liquid_scheme!r}; valid: "
+                             f"{list(LIQUID_SCHEMES)}")
         if self.image_size is not None and self.image_size < 16:
             raise ValueError(f"image_size must be >= 16 px, got {self.image_size}")
         if self.sim_backend != "physx_cpu":
@@ -103,6 +108,10 @@ class _Job:
 _WORKER_ENV: dict[str, Any] = {}  # this process's env, kept between trials
 
 
+#: Settings younger than some stored runs, with the value those runs ran with.
+SETTINGS_ADDED_LATER: dict[str, Any] = {"liquid_scheme": "pbf"}
+
+
 def _worker_env(kwargs: dict[str, Any]) -> Any:
     """This process's env for ``kwargs``, kept between trials: a new env means a new liquid
     solver, and Taichi compiles kernels per solver (seconds each time)."""
@@ -125,7 +134,8 @@ def run_trial(job: _Job) -> EpisodeOutcome:
     name = f"{job.split}_cfg{job.config_index:02d}_seed{job.seed}"
     kwargs = dict(split=job.split, obs_mode=settings.obs_mode, control_mode=policy.control_mode,
                   sim_backend=settings.sim_backend,
-                  fluid=settings.fluid, max_episode_steps=settings.max_steps,
+                  fluid=settings.fluid, liquid_scheme=settings.liquid_scheme,
+                  max_episode_steps=settings.max_steps,
                   reconfiguration_freq=settings.reconfiguration_freq)
     if settings.image_size is not None:
         kwargs["sensor_configs"] = dict(width=settings.image_size, height=settings.image_size)
@@ -271,7 +281,8 @@ def evaluate(settings: EvalSettings, out: Path, make_policy: Callable[..., Any],
     out.mkdir(parents=True, exist_ok=True)
     settings_file = out / "settings.json"
     if settings_file.exists():
-        previous = json.loads(settings_file.read_text())
+        # A setting added after a run was made has its default there.
+        previous = SETTINGS_ADDED_LATER | json.loads(settings_file.read_text())
         if previous != json.loads(json.dumps(asdict(settings))):
             raise ValueError(f"{out} holds a run with other settings ({previous}); "
                              "use another --out directory")

@@ -37,6 +37,9 @@ class Args:
     obs_mode: str = "state"
     max_steps: int = 300
     fluid: bool = True
+    liquid_scheme: str = "pbf"
+    """The liquid solver: pbf (the benchmark's default) or wcsph (pressure forces; closer to
+    sloshing theory, about twice the cost)."""
     image_size: int | None = None
     """Camera resolution (px) of rgbd observations; match the demos a policy was trained on
     (the generator's default is 64). Default: the env's 128."""
@@ -67,7 +70,7 @@ def main(args: Args) -> None:
     settings = EvalSettings(policy=args.policy, splits=splits, num_configs=args.num_configs,
                             seeds=tuple(args.seeds), obs_mode=args.obs_mode,
                             max_steps=args.max_steps, fluid=args.fluid,
-                            image_size=args.image_size,
+                            liquid_scheme=args.liquid_scheme, image_size=args.image_size,
                             policy_options=parse_options(args.policy_option))
     results = evaluate(settings, args.out, make_policy, num_workers=args.num_workers,
                        videos_per_split=args.videos_per_split, backend=args.backend,

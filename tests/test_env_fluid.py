@@ -189,3 +189,19 @@ def test_sloshing_torque_of_a_tilted_cup_at_rest_tips_it_further(liquid_env):
     assert np.all(np.abs(torque[1:]) < 0.2 * abs(expected[0]))
     radius = float(np.interp(fill, asset.cavity_heights, asset.cavity_radii))
     assert -shift[1] == pytest.approx(radius**2 * np.sin(theta) / (4 * fill), rel=0.3)
+
+
+def test_the_pressure_force_liquid_runs_in_the_env():
+    with pytest.raises(ValueError, match=r"valid: \['pbf', 'wcsph'\]"):
+        gym.make("FMB-CupTransport-v1", liquid_scheme="sph")
+    env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode="state",
+                   control_mode="pd_joint_pos", particle_spacing=0.006, liquid_scheme="wcsph")
+    try:
+        env.reset(seed=0, options={"config_index": 1})
+        sim = env.unwrapped.liquid.sim
+        assert sim.params.scheme == "wcsph"
+        info = _hold(env, 20)
+        assert info["spill_fraction"].item() == 0.0
+        assert env.unwrapped.task_kwargs()["liquid_scheme"] == "wcsph"
+    finally:
+        env.close()

@@ -109,6 +109,8 @@ def test_bad_settings_raise():
         EvalSettings(policy="scripted", seeds=(0, 0)).validate()
     with pytest.raises(ValueError, match="physx_cpu"):
         EvalSettings(policy="scripted", sim_backend="gpu").validate()
+    with pytest.raises(ValueError, match=r"valid: \['pbf', 'wcsph'\]"):
+        EvalSettings(policy="scripted", liquid_scheme="sph").validate()
 
 
 def test_smoke_all_splits_deterministic_and_resumable(tmp_path):

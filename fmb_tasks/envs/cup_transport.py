@@ -16,6 +16,7 @@ from mani_skill.utils.registration import REGISTERED_ENVS, register
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 from transforms3d.euler import euler2quat
 
+from fluid import SCHEMES as LIQUID_SCHEMES
 from fmb_tasks import metrics
 from fmb_tasks.assets.robot import ROBOT_VISUALS
 from fmb_tasks.envs.liquid import CupLiquid
@@ -83,6 +84,9 @@ class CupTransportEnv(BaseEnv):
     - ``particle_spacing`` (0.005 m): liquid resolution, about 1-2.4k particles per cup;
     - ``fluid_two_way`` (True): also apply the sloshing force to the cup (CPU backend);
     - ``liquid_in_sensors`` (False): draw the liquid into the RGB observations;
+    - ``liquid_scheme`` ("pbf"): the liquid solver, one of ``fluid.SCHEMES`` ("wcsph": the
+      pressure-force scheme, closer to sloshing theory and about twice the cost;
+      ``docs/liquid.md``);
     - ``fluid_sleep_after`` (1.0 s, None: never): hold the liquid at rest once the cup has
       stood still this long (``fluid.PBFFluid``'s ``sleep_after``); any cup motion wakes it;
     - ``robot_init_qpos_noise`` (0.02 rad);
@@ -111,6 +115,7 @@ class CupTransportEnv(BaseEnv):
         fluid_two_way: bool = True,
         liquid_in_sensors: bool = False,
         fluid_sleep_after: float | None = 1.0,
+        liquid_scheme: str = "pbf",
         num_envs: int = 1,
         reconfiguration_freq: int | None = None,
         **kwargs: Any,
@@ -122,6 +127,10 @@ class CupTransportEnv(BaseEnv):
             raise ValueError(f"unknown robot_visuals {robot_visuals!r}; valid: "
                              f"{list(ROBOT_VISUALS)}")
         self.robot_visuals = robot_visuals
+        if liquid_scheme not in LIQUID_SCHEMES:
+            raise ValueError(f"unknown liquid_scheme {liquid_scheme!r}; valid: "
+                             f"{list(LIQUID_SCHEMES)}")
+        self.liquid_scheme = liquid_scheme
         if particle_spacing <= 0:
             raise ValueError(f"particle_spacing must be a positive length in m, got "
                              f"{particle_spacing}")
@@ -154,7 +163,7 @@ class CupTransportEnv(BaseEnv):
                     robot_visuals=self.robot_visuals, fluid=self.fluid_enabled,
                     particle_spacing=self.particle_spacing, fluid_two_way=self.fluid_two_way,
                     liquid_in_sensors=self.liquid_in_sensors,
-                    fluid_sleep_after=self.fluid_sleep_after)
+                    fluid_sleep_after=self.fluid_sleep_after, liquid_scheme=self.liquid_scheme)
 
     # ------------------------------------------------------------------ configuration --
     @property
@@ -264,7 +273,8 @@ class CupTransportEnv(BaseEnv):
             if self.liquid is None:
                 device = "cuda" if self.gpu_sim_enabled else "cpu"
                 self.liquid = CupLiquid(self.num_envs, self.particle_spacing, device,
-                                        sleep_after=self.fluid_sleep_after)
+                                        sleep_after=self.fluid_sleep_after,
+                                        scheme=self.liquid_scheme)
             boxes = np.array([[*c.platform_center_xy, c.platform_height / 2, c.platform_half_size,
                                c.platform_half_size, c.platform_height / 2]
                               for c in self.episode_configs])

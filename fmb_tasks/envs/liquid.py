@@ -57,7 +57,7 @@ class CupLiquid:
     """The liquid of every sub-scene, stepped at each physics step from the cup poses."""
 
     def __init__(self, num_envs: int, particle_spacing: float, device: str,
-                 sleep_after: float | None = None) -> None:
+                 sleep_after: float | None = None, scheme: str = "pbf") -> None:
         particles, points = _capacities(particle_spacing)
         largest = max(_every_cup(), key=lambda a: a.cavity_volume)
         self.sim = fluid.PBFFluid(
@@ -65,7 +65,8 @@ class CupLiquid:
             fill_height=0.5 * float(largest.cavity_heights[-1]),
             particle_spacing=particle_spacing, device=device,
             cavity_offset=largest.cavity_floor_z,
-            particle_capacity=particles, profile_capacity=points, sleep_after=sleep_after)
+            particle_capacity=particles, profile_capacity=points, sleep_after=sleep_after,
+            scheme=scheme)
         self.num_envs = num_envs
         self._slosh = np.zeros((num_envs, 3))
 

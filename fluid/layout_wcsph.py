@@ -20,7 +20,7 @@ import taichi as ti
 
 from .layout_half import HalfPairLoops
 from .params import GRAVITY
-from .particles import FROZEN, IN_CUP, INACTIVE, SPILLED
+from .particles import IN_CUP, SPILLED
 
 
 @ti.data_oriented
@@ -28,33 +28,21 @@ class WcsphPairLoops(HalfPairLoops):
     """WCSPH on the half layout's pair lists and partial sums (CPU, one serial launch)."""
 
     @ti.func
-    def predict_and_find_neighbours(self, s: ti.i32, dt: ti.f32, inv_c):
-        """Neighbour search at the current positions; records the free motion (gravity only)
+    def predicted_position(self, i: ti.i32, st: ti.i32, e: ti.i32, s: ti.i32, dt: ti.f32):
+        """Pairs are found at the current position x_i; records the free motion (gravity only)
         for the impulse bookkeeping and the wall distance at the substep's start pose."""
-        P = ti.static(self.prm.particles_per_env)
         pt = self.particles
-        ti.loop_config(serialize=True)
-        for i in range(self.prm.num_particles):
-            st = pt.state[i]
-            e = i // P
-            self.grid.cell_key[i] = -1
-            if st != INACTIVE:
-                p = pt.pos[i]
-                if st != FROZEN:
-                    v = pt.vel[i]
-                    v[2] -= GRAVITY * dt
-                    pt.predicted_free[i] = p + dt * v
-                    p, d, nw = self.geometry.project(p, pt.pos[i], st, e, s)
-                    if st == IN_CUP and self.geometry.to_local(p, e, s)[2] > \
-                            self.geometry.rim_height[e]:
-                        # No wall above the rim: its nearest "wall" is the lip, and virtual
-                        # particles there would hold back liquid pouring over it.
-                        d = 1.0
-                    pt.wall_dist[i] = d
-                    pt.wall_normal[i] = nw
-                pt.predicted[i] = p
-                self.grid.bin(i, st, e, p, s, inv_c)
-        self.grid.update(s, inv_c)
+        v = pt.vel[i]
+        v[2] -= GRAVITY * dt
+        pt.predicted_free[i] = pt.pos[i] + dt * v
+        p, d, nw = self.geometry.project(pt.pos[i], pt.pos[i], st, e, s)
+        if st == IN_CUP and self.geometry.to_local(p, e, s)[2] > self.geometry.rim_height[e]:
+            # No wall above the rim: its nearest "wall" is the lip, and virtual particles
+            # there would hold back liquid pouring over it.
+            d = 1.0
+        pt.wall_dist[i] = d
+        pt.wall_normal[i] = nw
+        return p
 
     @ti.func
     def pair_passes(self, s: ti.i32, dt: ti.f32):

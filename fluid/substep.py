@@ -47,6 +47,12 @@ class SubstepLoops:
         raise NotImplementedError
 
     @ti.func
+    def predicted_position(self, i: ti.i32, st: ti.i32, e: ti.i32, s: ti.i32, dt: ti.f32):
+        """Where moving particle i is binned and its pairs are found: PBF's prediction x*_i
+        (Algorithm 1 lines 1-4, with the boundary projection)."""
+        return self.terms.predict(i, st, e, s, dt)
+
+    @ti.func
     def predict_and_find_neighbours(self, s: ti.i32, dt: ti.f32, inv_c):
         """Steps 1-2 of substep s (module docs)."""
         P = ti.static(self.prm.particles_per_env)
@@ -59,7 +65,7 @@ class SubstepLoops:
             if st != INACTIVE:
                 p = pt.pos[i]
                 if st != FROZEN:
-                    p = self.terms.predict(i, st, e, s, dt)
+                    p = self.predicted_position(i, st, e, s, dt)
                 pt.predicted[i] = p
                 self.grid.bin(i, st, e, p, s, inv_c)
         self.grid.update(s, inv_c)

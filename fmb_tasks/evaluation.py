@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from fluid import SCHEMES as LIQUID_SCHEMES
 from fmb_tasks import ENV_ID
 from fmb_tasks.contact_sheet import snapshot_steps, thumbnail, write_strip
 from fmb_tasks.episode import recorded, run_episode
@@ -59,6 +58,8 @@ class EvalSettings:
             raise ValueError(f"num_configs must be in 1..50, got {self.num_configs}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"need one or more distinct seeds, got {list(self.seeds)}")
+        from fluid import SCHEMES as LIQUID_SCHEMES  # here: the solver imports Taichi
+
         if self.liquid_scheme not in LIQUID_SCHEMES:
             raise ValueError(f"unknown liquid_scheme {self.liquid_scheme!r}; valid: "
                              f"{list(LIQUID_SCHEMES)}")

@@ -85,14 +85,7 @@ class WcsphPairLoops(HalfPairLoops):
                 rho = terms.poly6(0.0) + self.partial_rho[i]
                 for p in range(self.pair_start[k], self.pair_start[k + 1]):
                     j = self.pair_j[p]
-                    dv = pi - pf[j]
-                    r2 = dv.dot(dv)
-                    g = ti.Vector([0.0, 0.0, 0.0])
-                    w = 0.0
-                    if r2 < self.prm.h2:
-                        w = terms.poly6(r2)
-                        if r2 > 1e-14:
-                            g = terms.spiky_grad(dv, ti.sqrt(r2))
+                    w, g, _ = terms.pair_terms(pi - pf[j])
                     self.pair_grad[p] = g
                     rho += w
                     self.partial_rho[j] += w

@@ -4,8 +4,9 @@ training observations recorded (no separate replay pass).
     python scripts/generate_demos.py --num-episodes 400 --num-workers 2   # rgbd 64x64, train
     python scripts/generate_demos.py ... --obs-mode state                 # no images
     python scripts/generate_demos.py ... --no-filter      # the "w/o Traj. Filter" ablation set
-    python scripts/generate_demos.py ... --carry-timing kinematic   # no surface-tilt bound: the
-                                          # screens have something to remove (cuRobo-like plans)
+    python scripts/generate_demos.py ... --carry-timing kinematic   # no surface-tilt bound
+    python scripts/generate_demos.py ... --carry-timing kinematic --carry-path joint
+                                          # and no orientation constraint: cuRobo-like plans
     python scripts/generate_demos.py ... --judge openai --judge-url http://127.0.0.1:8000/v1 \
         --judge-model Qwen/Qwen3-VL-8B-Instruct          # a local VLM server as grasp judge
 
@@ -51,6 +52,10 @@ class Args:
     carry_timing: str = "fluid-aware"
     """fluid-aware (the transport bounds the liquid's surface tilt and the hand's jerk) or
     kinematic (arm limits only, as a planner that knows nothing of the liquid)."""
+    carry_path: str = "cartesian"
+    """cartesian (the hand's orientation fixed, the cup upright) or joint (a straight line in
+    joint space between lift and descent: the cup tilts, as under a planner without an
+    orientation constraint; needs --carry-timing kinematic)."""
     judge: str = "geometric"
     """geometric (offline, deterministic) or openai (an OpenAI-compatible VLM server)."""
     judge_url: str | None = None
@@ -66,7 +71,8 @@ def main(args: Args) -> None:
 
     settings = GenerationSettings(split=args.split, num_episodes=args.num_episodes,
                                   seed=args.seed, filter=args.filter,
-                                  carry_timing=args.carry_timing, judge=args.judge,
+                                  carry_timing=args.carry_timing, carry_path=args.carry_path,
+                                  judge=args.judge,
                                   judge_url=args.judge_url, judge_model=args.judge_model,
                                   judge_timeout=args.judge_timeout, obs_mode=args.obs_mode,
                                   image_size=args.image_size,

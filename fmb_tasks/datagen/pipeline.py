@@ -33,7 +33,7 @@ import numpy as np
 from fmb_tasks import ENV_ID, data_home
 from fmb_tasks.datagen.grasp_planning import plan_grasps
 from fmb_tasks.datagen.judges import JUDGES, make_judge
-from fmb_tasks.datagen.planner import CARRY_TIMINGS, TransportPlanner, planner_settings
+from fmb_tasks.datagen.planner import TransportPlanner, check_carry, planner_settings
 from fmb_tasks.datagen.recording import (
     ExecutionRecord,
     check_obs_mode,
@@ -63,6 +63,7 @@ class GenerationSettings:
     seed: int = 0
     filter: bool = True  # tilt and fluid screens; False gives the "w/o Traj. Filter" set
     carry_timing: str = "fluid-aware"  # planner.CARRY_TIMINGS; "kinematic": no tilt bound
+    carry_path: str = "cartesian"  # planner.CARRY_PATHS; "joint": the cup tilts on the way
     judge: str = "geometric"
     judge_url: str | None = None
     judge_model: str | None = None
@@ -86,9 +87,7 @@ class GenerationSettings:
             raise ValueError("grasps_to_plan and max_executions must be >= 1")
         if self.fluid_state_every < 1:
             raise ValueError(f"fluid_state_every must be >= 1, got {self.fluid_state_every}")
-        if self.carry_timing not in CARRY_TIMINGS:
-            raise ValueError(f"unknown carry timing {self.carry_timing!r}; valid: "
-                             f"{', '.join(CARRY_TIMINGS)}")
+        check_carry(self.carry_timing, self.carry_path)
 
     def episode(self, index: int) -> tuple[int, int]:
         """(config_index, seed) of episode ``index``: configs cycle, seeds are unique."""
@@ -143,7 +142,8 @@ class DemoGenerator:
         self.env = gym.make(ENV_ID, **settings.env_kwargs())
         with observations_off(self.env):
             self.env.reset(seed=0, options={"config_index": 0})
-        self.planner = TransportPlanner(self.env, planner_settings(settings.carry_timing))
+        self.planner = TransportPlanner(
+            self.env, planner_settings(settings.carry_timing, settings.carry_path))
         self.judge = make_judge(settings.judge, settings.judge_url, settings.judge_model,
                                 timeout=settings.judge_timeout)
         self.screen = ScreenSettings(enabled=settings.filter)
@@ -345,9 +345,10 @@ def merge_episodes(out: Path, logs: list[EpisodeLog]) -> Path | None:
 
 
 def default_out(settings: GenerationSettings) -> Path:
-    """``$FMB_DATA_DIR/demos/<split>-<obs mode>[-<size>][-kinematic][-unfiltered]``."""
+    """``$FMB_DATA_DIR/demos/<split>-<obs mode>[-<size>][-kinematic][-joint][-unfiltered]``."""
     size = f"-{settings.image_size}" if settings.obs_mode in ("rgbd", "pointcloud") else ""
     timing = "-kinematic" if settings.carry_timing == "kinematic" else ""
+    timing += "-joint" if settings.carry_path == "joint" else ""
     screens = "" if settings.filter else "-unfiltered"
     return (data_home.data_dir() / "demos"
             / f"{settings.split}-{settings.obs_mode}{size}{timing}{screens}")

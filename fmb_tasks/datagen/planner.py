@@ -8,7 +8,9 @@ This stands in for cuRobo. For a judged grasp it plans, in the robot's joint spa
 2. approach: a straight line to the grasp; close the gripper;
 3. transport: lift, carry and lower along one C2 Cartesian curve (``timing.CartesianPath``)
    with the hand's orientation fixed, so the cup stays upright; IK along the curve every
-   ``ik_spacing`` metres, each solve seeded by the previous one;
+   ``ik_spacing`` metres, each solve seeded by the previous one (``carry_path="joint"``
+   instead joins the lift and the descent by a straight line in joint space, so the hand's
+   orientation drifts on the way, as under a planner without an orientation constraint);
 4. release, then retreat back along the approach and up.
 
 Every segment is time-scaled by ``timing.time_parametrize`` (TOPP-RA with joint limits; for the
@@ -23,7 +25,7 @@ from dataclasses import dataclass, field
 import mplib
 import numpy as np
 from transforms3d.axangles import axangle2mat
-from transforms3d.quaternions import axangle2quat, mat2quat, qmult
+from transforms3d.quaternions import axangle2quat, mat2quat, qmult, quat2mat
 
 from fmb_tasks.datagen.grasps import GraspCandidate
 from fmb_tasks.datagen.scene import SceneGeometry
@@ -72,6 +74,10 @@ def _kinematic_carry() -> TimingLimits:
 #: How the transport is timed: ``fluid-aware`` (surface-tilt and hand-jerk bounds, the
 #: default) or ``kinematic`` (arm limits only, the "w/o Traj. Filter" ablation's planner).
 CARRY_TIMINGS = ("fluid-aware", "kinematic")
+#: The transport's path: ``cartesian`` (one curve with the hand's orientation fixed, the
+#: default) or ``joint`` (a straight line in joint space between the lift and the descent, as
+#: a planner without an orientation constraint gives it: the held cup tilts on the way).
+CARRY_PATHS = ("cartesian", "joint")
 
 
 @dataclass(frozen=True)
@@ -88,15 +94,29 @@ class PlannerSettings:
     max_steps: int = 290  # control steps the whole plan may take (the episode has 300)
     free_limits: TimingLimits = field(default_factory=_default_free)
     carry_limits: TimingLimits = field(default_factory=_default_carry)
+    carry_path: str = "cartesian"  # CARRY_PATHS
+    joint_step: float = 0.02  # rad: largest joint change between waypoints of a joint line
 
 
-def planner_settings(carry_timing: str = "fluid-aware") -> PlannerSettings:
-    """Planner settings with the transport timed as ``carry_timing`` (see CARRY_TIMINGS)."""
+def check_carry(carry_timing: str, carry_path: str) -> None:
     if carry_timing not in CARRY_TIMINGS:
         raise ValueError(f"unknown carry timing {carry_timing!r}; valid: "
                          f"{', '.join(CARRY_TIMINGS)}")
+    if carry_path not in CARRY_PATHS:
+        raise ValueError(f"unknown carry path {carry_path!r}; valid: {', '.join(CARRY_PATHS)}")
+    if carry_path == "joint" and carry_timing != "kinematic":
+        # The surface-tilt bound is a constraint along a Cartesian curve; a joint line has none.
+        raise ValueError(f"carry path 'joint' has no Cartesian curve to bound the surface tilt "
+                         f"on; valid with it: carry timing 'kinematic', got {carry_timing!r}")
+
+
+def planner_settings(carry_timing: str = "fluid-aware",
+                     carry_path: str = "cartesian") -> PlannerSettings:
+    """Planner settings with the transport timed as ``carry_timing`` (see CARRY_TIMINGS)
+    along a ``carry_path`` (see CARRY_PATHS)."""
+    check_carry(carry_timing, carry_path)
     if carry_timing == "kinematic":
-        return PlannerSettings(carry_limits=_kinematic_carry())
+        return PlannerSettings(carry_limits=_kinematic_carry(), carry_path=carry_path)
     return PlannerSettings()
 
 
@@ -185,8 +205,6 @@ class TransportPlanner:
         model = self.planner.pinocchio_model
         model.compute_forward_kinematics(np.asarray(qpos, dtype=np.float64))
         local = model.get_link_pose(self._tcp_index)  # in the robot base frame
-        from transforms3d.quaternions import quat2mat
-
         rot = quat2mat(self.base_pose[3:])
         return np.concatenate([rot @ local[:3] + self.base_pose[:3],
                                qmult(self.base_pose[3:], local[3:])])
@@ -397,12 +415,20 @@ class TransportPlanner:
         start = grasp.position
         control = np.array([start, start + [0, 0, 0.4 * (lifted[2] - start[2])], lifted, above,
                             place + [0, 0, 0.4 * (above[2] - place[2])], place])
-        self._check_cup_clearance(CartesianPath(control), offset, geometry, yaw)
-        close = hold(grasp_q[:ARM_DOF], s.close_time, self.control_dt)
-        carry, place_q = self._timed_cartesian(control, quat, grasp_q, s.carry_limits,
-                                               "transport", check_collision=False, yaw=yaw)
-        release = hold(place_q[:ARM_DOF], s.release_time, self.control_dt)
         place_quat = qmult(axangle2quat([0, 0, 1], yaw), quat)
+        close = hold(grasp_q[:ARM_DOF], s.close_time, self.control_dt)
+        if s.carry_path == "joint":
+            carry, place_q = self._joint_line_carry(control, quat, place_quat, grasp_q)
+            self._check_held_cup_clearance(carry.qpos, grasp_q, offset, geometry)
+        else:
+            curve = CartesianPath(control)
+            samples = np.linspace(0, curve.length, 200)
+            turns = [axangle2mat([0, 0, 1], yaw * f) for f in samples / curve.length]
+            self._check_cup_clearance(curve(samples) - np.array([t @ offset for t in turns]),
+                                      geometry)
+            carry, place_q = self._timed_cartesian(control, quat, grasp_q, s.carry_limits,
+                                                   "transport", check_collision=False, yaw=yaw)
+        release = hold(place_q[:ARM_DOF], s.release_time, self.control_dt)
         approach_dir = turn @ grasp.rotation[:, 2]
         back = place - s.retreat_distance * approach_dir
         retreat_ctrl = np.array([place, place - 0.5 * s.retreat_distance * approach_dir, back,
@@ -421,12 +447,47 @@ class TransportPlanner:
                                 f"than {s.max_steps}")
         return plan
 
-    def _check_cup_clearance(self, curve: CartesianPath, offset: np.ndarray,
-                             geometry: SceneGeometry, yaw: float = 0.0) -> None:
-        """The carried cup's footprint must not cut through the platform's top edge."""
-        s = np.linspace(0, curve.length, 200)
-        turns = [axangle2mat([0, 0, 1], yaw * f) for f in s / curve.length]
-        bottoms = curve(s) - np.array([t @ offset for t in turns])
+    def _joint_line_carry(self, control: np.ndarray, quat: np.ndarray, place_quat: np.ndarray,
+                          grasp_q: np.ndarray) -> tuple[TimedPath, np.ndarray]:
+        """The transport as a planner without an orientation constraint gives it (the paper's
+        cuRobo): straight up from the grasp and straight down onto the place, with the hand's
+        orientation fixed, and between them a straight line in joint space, along which the
+        hand, and the cup in it, turn and tilt as the joints interpolate."""
+        s = self.settings
+        lift = self._cartesian_ik(control[:3], quat, grasp_q, "lift")
+        above_q = self._ik_near(np.concatenate([control[3], place_quat]), lift[-1])
+        if above_q is None:
+            raise PlanningError("IK: no solution above the place")
+        descent = self._cartesian_ik(control[3:], place_quat, above_q, "descent")
+        gap = np.abs(above_q[:ARM_DOF] - lift[-1][:ARM_DOF]).max()
+        fractions = np.linspace(0.0, 1.0, max(2, int(np.ceil(gap / s.joint_step))) + 1)[1:-1]
+        line = lift[-1] + fractions[:, None] * (above_q - lift[-1])
+        waypoints = np.vstack([grasp_q[None], lift, line, descent])[:, :ARM_DOF]
+        return self._timed_joint_path(waypoints, s.carry_limits), descent[-1]
+
+    def _cartesian_ik(self, control_points: np.ndarray, quat: np.ndarray, seed: np.ndarray,
+                      what: str) -> np.ndarray:
+        curve = CartesianPath(control_points)
+        count = max(3, int(np.ceil(curve.length / self.settings.ik_spacing)) + 1)
+        positions = curve(np.linspace(0.0, curve.length, count))
+        return self._ik_path(positions, np.tile(quat, (count, 1)), seed, what,
+                             check_collision=False)
+
+    def _check_held_cup_clearance(self, arm_qpos: np.ndarray, grasp_q: np.ndarray,
+                                  offset: np.ndarray, geometry: SceneGeometry) -> None:
+        """The cup's bottom, carried rigidly by the hand along ``arm_qpos``, clears the
+        platform; ``offset`` is the TCP relative to the cup's bottom at the grasp."""
+        grasp = self.tcp_pose(grasp_q)
+        in_hand = quat2mat(grasp[3:]).T @ offset
+        bottoms = []
+        for q in arm_qpos:
+            pose = self.tcp_pose(np.concatenate([q, grasp_q[ARM_DOF:]]))
+            bottoms.append(pose[:3] - quat2mat(pose[3:]) @ in_hand)
+        self._check_cup_clearance(np.asarray(bottoms), geometry)
+
+    def _check_cup_clearance(self, bottoms: np.ndarray, geometry: SceneGeometry) -> None:
+        """The carried cup's footprint, at the bottom positions ``bottoms`` (N, 3), must not
+        cut through the platform's top edge."""
         half = geometry.platform_half_size
         d = np.maximum(np.abs(bottoms[:, :2] - geometry.platform_center) - half, 0.0)
         over_platform = np.linalg.norm(d, axis=1) < geometry.max_radius + 0.005

@@ -79,15 +79,19 @@ def test_one_episode_is_generated_screened_and_recorded(generated) -> None:
     assert "obs/sensor_data/hand_camera/rgb" in manifest["observations"]
 
 
-def test_carry_timing_names_its_folder_and_old_datasets_still_resume(tmp_path) -> None:
+def test_carry_settings_name_their_folder_and_old_datasets_still_resume(tmp_path) -> None:
     kinematic = replace(SETTINGS, carry_timing="kinematic", filter=False)
     assert pipeline.default_out(kinematic).name == "train-rgbd-64-kinematic-unfiltered"
+    joint = replace(kinematic, carry_path="joint")
+    assert pipeline.default_out(joint).name == "train-rgbd-64-kinematic-joint-unfiltered"
     assert pipeline.default_out(SETTINGS).name == "train-rgbd-64"
     with pytest.raises(ValueError, match="valid: fluid-aware, kinematic"):
         replace(SETTINGS, carry_timing="fast").validate()
-    # A dataset made before the setting existed has the default carry timing.
+    with pytest.raises(ValueError, match="valid with it: carry timing 'kinematic'"):
+        replace(SETTINGS, carry_path="joint").validate()
+    # A dataset made before the settings existed has the default carry timing and path.
     old = {k: v for k, v in json.loads(json.dumps(asdict(SETTINGS))).items()
-           if k != "carry_timing"}
+           if k not in ("carry_timing", "carry_path")}
     (tmp_path / "manifest.json").write_text(json.dumps({"settings": old}))
     pipeline._check_settings(tmp_path, SETTINGS)
     with pytest.raises(ValueError, match=r"different settings \(carry_timing\)"):
@@ -259,6 +263,43 @@ def test_expert_plans_depend_only_on_the_episode(generated) -> None:
         plans.append(expert._actions)
     np.testing.assert_array_equal(plans[0], plans[2])
     assert plans[0].shape != plans[1].shape or not np.array_equal(plans[0], plans[1])
+
+
+def test_joint_space_carry_tilts_the_hand_where_the_cartesian_one_keeps_it(generated) -> None:
+    """``carry_path="joint"`` (the cuRobo-like planner of the w/o Traj. Filter ablation) joins
+    the same grasp and place by a straight line in joint space: the hand, upright and fixed
+    along the Cartesian carry, turns on the way, and the plan is still timed and executable."""
+    from transforms3d.quaternions import qinverse, qmult, quat2axangle
+
+    from fmb_tasks.datagen.grasp_planning import plan_grasps
+    from fmb_tasks.datagen.judges import GeometricJudge
+    from fmb_tasks.datagen.planner import TransportPlanner, planner_settings
+
+    env = pipeline._WORKER["generator"].env
+    turns = {}
+    for path in ("cartesian", "joint"):
+        env.reset(seed=3, options={"config_index": 0})
+        planner = TransportPlanner(env, planner_settings("kinematic", path))
+        found = plan_grasps(env, scene_geometry(env), planner, GeometricJudge(),
+                            np.random.default_rng(3), grasps_to_plan=1)
+        assert found.plans, found.rejections
+        plan = found.plans[0][0]
+        carry = plan.segments[[s.name for s in plan.segments].index("transport")].motion
+        start = planner.tcp_pose(np.concatenate([carry.qpos[0], [0.04, 0.04]]))
+        angles = []
+        for q in carry.qpos:
+            pose = planner.tcp_pose(np.concatenate([q, [0.04, 0.04]]))
+            angles.append(abs(quat2axangle(qmult(qinverse(start[3:]), pose[3:]))[1]))
+        end = planner.tcp_pose(np.concatenate([carry.qpos[-1], [0.04, 0.04]]))
+        np.testing.assert_allclose(end[:3], plan.place_pose[:3], atol=3e-3)
+        turns[path] = np.degrees(max(min(a, 2 * np.pi - a) for a in angles))
+    # The Cartesian carry may turn only about the vertical (the planned yaw) and by design
+    # not at all at yaw 0; the joint line drifts off the fixed orientation.
+    assert turns["joint"] > turns["cartesian"] + 0.5, turns
+    with pytest.raises(ValueError, match="valid with it: carry timing 'kinematic'"):
+        planner_settings("fluid-aware", "joint")
+    with pytest.raises(ValueError, match="valid: cartesian, joint"):
+        planner_settings("kinematic", "curved")
 
 
 def test_planner_goal_gives_the_plans_grasp_then_place(generated) -> None:

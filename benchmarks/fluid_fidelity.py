@@ -20,8 +20,6 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 import fluid
 from fluid import validation
 from fmb_tasks import cli
@@ -65,10 +63,7 @@ def _settled(args: Args, options: dict[str, Any]) -> fluid.PBFFluid:
                                       wall_thickness=0.003)
     sim = fluid.PBFFluid(cavity, num_envs=1, fill_height=args.fill,
                          particle_spacing=args.spacing, cavity_offset=0.004, **options)
-    rest = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
-    sim.reset(rest)
-    for _ in range(int(args.settle_seconds / DT)):
-        sim.step(rest, DT)
+    validation.settle(sim, args.settle_seconds, DT)
     return sim
 
 

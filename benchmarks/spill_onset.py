@@ -23,7 +23,6 @@ from fmb_tasks import cli
 from fmb_tasks.assets.cups import CUP_FAMILIES, build_cup_asset, sample_cup_params
 from fmb_tasks.envs.liquid import cavity_of
 
-REST = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
 DT = 0.005  # s, the env's physics step
 
 
@@ -62,9 +61,7 @@ def solver_for(cups: list, scheme: str, spacing: float) -> fluid.PBFFluid:
 def measured_spill(sim: fluid.PBFFluid, cavity: fluid.CupCavity, floor: float, fill: float,
                    tilt_deg: float) -> float:
     sim.set_cavities(cavity, floor)
-    sim.reset(REST, fill_height=fill)
-    for _ in range(int(0.5 / DT)):
-        sim.step(REST, DT)
+    validation.settle(sim, 0.5, DT, fill_height=fill)
     return validation.static_tilt_spill(sim, tilt_deg, dt=DT)
 
 

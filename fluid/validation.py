@@ -43,6 +43,16 @@ def _pose(x: float = 0.0) -> NDArray[np.float64]:
     return np.array([[x, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
 
 
+def settle(sim: PBFFluid, seconds: float, dt: float = 0.005,
+           fill_height: float | None = None) -> None:
+    """Refill env 0 (to ``fill_height``, default the solver's) with its cup upright at the
+    origin and let the liquid come to rest for ``seconds``: the start of every check here."""
+    rest = _pose()
+    sim.reset(rest, fill_height=fill_height)
+    for _ in range(int(round(seconds / dt))):
+        sim.step(rest, dt)
+
+
 def depth(sim: PBFFluid, radius: float) -> float:
     """Liquid depth (m) of env 0 from its particle count, as if at rest in a cylinder."""
     return float(sim.num_active()[0]) * sim.spacing**3 / (math.pi * radius**2)

@@ -14,8 +14,6 @@ from fmb_tasks.assets.cups import CUP_FAMILIES, build_cup_asset, sample_cup_para
 from fmb_tasks.envs.liquid import cavity_of
 from fmb_tasks.splits import FILL_FRACTION_RANGE
 
-REST = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
-
 
 def test_onset_and_loss_match_the_cylinder_formulas() -> None:
     radius, rim, fill = 0.035, 0.10, 0.06
@@ -49,7 +47,5 @@ def test_every_cup_family_holds_its_liquid_below_the_onset() -> None:
         onset = validation.spill_onset_deg(cavity, fill)
         assert 30 < onset < 60, (family, onset)
         sim.set_cavities(cavity, floor)
-        sim.reset(REST, fill_height=fill)
-        for _ in range(100):
-            sim.step(REST, 0.005)
+        validation.settle(sim, 0.5, fill_height=fill)
         assert validation.static_tilt_spill(sim, onset - 5.0) == 0.0, family

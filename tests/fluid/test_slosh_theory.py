@@ -21,7 +21,6 @@ from fluid import validation
 SPACING = 0.005  # m, the env's default resolution
 DT = 0.005  # s, the env's physics step
 CUPS = [(0.025, 0.06), (0.035, 0.07), (0.04, 0.09)]  # (inner radius, fill) in m
-REST = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
 
 
 def _cavity(radius: float, fill: float) -> fluid.CupCavity:
@@ -42,9 +41,7 @@ def _settle(sim: fluid.PBFFluid, radius: float, fill: float, seconds: float = 1.
             rim: float | None = None) -> None:
     sim.set_cavities(_cavity(radius, fill) if rim is None else _cavity(radius, rim - 0.05),
                      0.004)
-    sim.reset(REST, fill_height=fill)
-    for _ in range(int(seconds / DT)):
-        sim.step(REST, DT)
+    validation.settle(sim, seconds, DT, fill_height=fill)
 
 
 @pytest.mark.parametrize("radius,fill", CUPS)

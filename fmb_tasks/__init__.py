@@ -11,7 +11,8 @@ splits, language, metrics) import with numpy and trimesh alone.
 
 from typing import Any
 
-from fmb_tasks.registration import ENV_ID, NO_LIQUID_ENV_ID, register_envs
+from fmb_tasks.env_ids import ENV_ID, NO_LIQUID_ENV_ID
+from fmb_tasks.registration import register_envs
 from fmb_tasks.splits import EVAL_SPLITS, NUM_EVAL_CONFIGS, SPLITS, episode_config
 
 register_envs()

@@ -21,12 +21,10 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any, TypeVar
 
+from fmb_tasks.ray_backend import WorkerDiedError
+
 Job = TypeVar("Job")
 Result = TypeVar("Result")
-
-
-class WorkerDiedError(RuntimeError):
-    """Workers kept dying: the same jobs broke the pool more than ``max_pool_restarts`` times."""
 
 
 BACKENDS = ("local", "ray")

@@ -16,6 +16,11 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 
+class WorkerDiedError(RuntimeError):
+    """Workers kept dying: the same jobs broke the local pool, or killed Ray actors, more than
+    the allowed number of restarts. Raised by both backends of ``fmb_tasks.jobs.run_jobs``."""
+
+
 class RayBackendError(RuntimeError):
     """The cluster cannot be used: not installed, unreachable, or another Ray version."""
 
@@ -91,8 +96,6 @@ def run_ray_jobs(jobs: Iterable[Any], work: Callable[[Any], Any], num_workers: i
     as each job ends. ``on_started(actors)`` (tests) is called once the first jobs run."""
     import ray
     from ray.exceptions import RayActorError
-
-    from fmb_tasks.jobs import WorkerDiedError
 
     queue = list(jobs)
     if not queue:

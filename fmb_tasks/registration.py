@@ -15,12 +15,7 @@ from typing import Any
 import gymnasium as gym
 from gymnasium.envs.registration import WrapperSpec
 
-ENV_ID = "FMB-CupTransport-v1"
-# Not the benchmark protocol: the rigid task alone, for fast iteration and for stock baselines
-# that take an env id but no env kwargs. Rows measured on it must say so.
-NO_LIQUID_ENV_ID = "FMB-CupTransport-NoLiquid-v1"
-MAX_EPISODE_STEPS = 300
-ENV_VARIANTS: dict[str, dict[str, Any]] = {ENV_ID: {}, NO_LIQUID_ENV_ID: {"fluid": False}}
+from fmb_tasks.env_ids import ENV_VARIANTS, MAX_EPISODE_STEPS
 
 
 def make(env_id: str, **kwargs: Any) -> Any:

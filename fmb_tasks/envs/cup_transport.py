@@ -19,6 +19,7 @@ from transforms3d.euler import euler2quat
 from fluid import SCHEMES as LIQUID_SCHEMES
 from fmb_tasks import metrics
 from fmb_tasks.assets.robot import ROBOT_VISUALS
+from fmb_tasks.env_ids import ENV_ID, ENV_VARIANTS, MAX_EPISODE_STEPS
 from fmb_tasks.envs.liquid import CupLiquid
 from fmb_tasks.envs.scene_builder import (
     ROBOT_BASE_POSE,
@@ -26,7 +27,6 @@ from fmb_tasks.envs.scene_builder import (
     CupTransportSceneBuilder,
 )
 from fmb_tasks.language import tokenize
-from fmb_tasks.registration import ENV_ID, ENV_VARIANTS, MAX_EPISODE_STEPS
 from fmb_tasks.splits import (
     EpisodeConfig,
     check_split,

@@ -322,8 +322,7 @@ class TransportPlanner:
         """IK and time scaling along a Cartesian curve; the hand turns by ``yaw`` about the
         world vertical in proportion to arc length (a held cup stays upright)."""
         curve = CartesianPath(control_points)
-        s = np.linspace(0.0, curve.length, max(3, int(np.ceil(curve.length /
-                                                               self.settings.ik_spacing)) + 1))
+        s = self._ik_samples(curve)
         quats = np.array([qmult(axangle2quat([0, 0, 1], yaw * f), quat)
                           for f in s / curve.length])
         q = self._ik_path(curve(s), quats, seed, what, check_collision)
@@ -465,12 +464,17 @@ class TransportPlanner:
         waypoints = np.vstack([grasp_q[None], lift, line, descent])[:, :ARM_DOF]
         return self._timed_joint_path(waypoints, s.carry_limits), descent[-1]
 
+    def _ik_samples(self, curve: CartesianPath) -> np.ndarray:
+        """Arc lengths of the IK solves along ``curve``: at most ``ik_spacing`` apart."""
+        count = max(3, int(np.ceil(curve.length / self.settings.ik_spacing)) + 1)
+        return np.linspace(0.0, curve.length, count)
+
     def _cartesian_ik(self, control_points: np.ndarray, quat: np.ndarray, seed: np.ndarray,
                       what: str) -> np.ndarray:
+        """Joint configurations along a Cartesian curve with the hand's orientation fixed."""
         curve = CartesianPath(control_points)
-        count = max(3, int(np.ceil(curve.length / self.settings.ik_spacing)) + 1)
-        positions = curve(np.linspace(0.0, curve.length, count))
-        return self._ik_path(positions, np.tile(quat, (count, 1)), seed, what,
+        s = self._ik_samples(curve)
+        return self._ik_path(curve(s), np.tile(quat, (len(s), 1)), seed, what,
                              check_collision=False)
 
     def _check_held_cup_clearance(self, arm_qpos: np.ndarray, grasp_q: np.ndarray,

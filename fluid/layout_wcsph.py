@@ -13,19 +13,43 @@ viscosity, the wall's virtual particles at the wall density Psi~ and gravity) th
 velocity and position, the boundary projection as a safety net, then the shared velocity
 bookkeeping (impulse on the cup, spill and freeze) and XSPH.  Kernels are the PBF solver's
 normalised ones (``constraints.py``), so m_j grad W_ij / rho_0 is grad W~_ij.
+
+The density comes in two ways (``density_mode``).  "summation": rho~_i = sum_j W~_ij + Psi~,
+evaluated in the density pass.  "continuity" (the default): rho~_i is a state variable; the
+density pass only turns it into the pressure term, and after the force pass a rate pass
+integrates delta-SPH's continuity equation with the new velocities, while the wall's part
+Psi~(d_i) is updated from the wall distance at each substep's start.
 """
 
 # No ``from __future__ import annotations``: Taichi reads kernel and function annotations.
+import numpy as np
 import taichi as ti
+from numpy.typing import NDArray
 
+from .constraints import PBFConstraints
+from .geometry import CupGeometry
 from .layout_half import HalfPairLoops
-from .params import GRAVITY
-from .particles import IN_CUP, SPILLED
+from .neighbours import NeighbourGrid
+from .params import GRAVITY, SolverParams
+from .particles import IN_CUP, SPILLED, ParticleFields
 
 
 @ti.data_oriented
 class WcsphPairLoops(HalfPairLoops):
     """WCSPH on the half layout's pair lists and partial sums (CPU, one serial launch)."""
+
+    def __init__(self, prm: SolverParams, particles: ParticleFields, geometry: CupGeometry,
+                 grid: NeighbourGrid, terms: PBFConstraints) -> None:
+        super().__init__(prm, particles, geometry, grid, terms)
+        # a_cup - g per env (m/s^2, world): the pressure gradient per unit density of liquid
+        # moving with its cup, the reference the density diffusion leaves alone.
+        self.specific_force = ti.Vector.field(3, ti.f32, prm.num_envs)
+
+    def set_cup_acceleration(self, acceleration: NDArray[np.float64]) -> None:
+        """The cups' accelerations (num_envs, 3) in m/s^2 over the coming step."""
+        force = np.asarray(acceleration, np.float32).reshape(self.prm.num_envs, 3).copy()
+        force[:, 2] += GRAVITY
+        self.specific_force.from_numpy(force)
 
     @ti.func
     def predicted_position(self, i: ti.i32, st: ti.i32, e: ti.i32, s: ti.i32, dt: ti.f32):
@@ -42,14 +66,28 @@ class WcsphPairLoops(HalfPairLoops):
             d = 1.0
         pt.wall_dist[i] = d
         pt.wall_normal[i] = nw
+        if ti.static(self.prm.density_mode == "continuity"):
+            # The wall's part of the density follows the wall distance (a moving cup
+            # included); the fluid pairs' part is integrated (``density_rate_pass``).
+            psi = 0.0
+            if st == IN_CUP and d < self.prm.h:
+                psi = self.terms.wall_table(self.terms.wall_density_table, d)
+            if pt.wall_psi[i] >= 0.0:
+                pt.density[i] += psi - pt.wall_psi[i]
+            pt.wall_psi[i] = psi
         return p
 
     @ti.func
     def pair_passes(self, s: ti.i32, dt: ti.f32):
         self.build_pair_lists()
-        self.density_pass()
+        if ti.static(self.prm.density_mode == "continuity"):
+            self.pressure_pass()
+        else:
+            self.density_pass()
         self.force_pass(s, dt)
         self.update_velocities(s, dt)
+        if ti.static(self.prm.density_mode == "continuity"):
+            self.density_rate_pass(dt)
         if ti.static(self.prm.xsph > 0 or self.prm.vorticity > 0):
             self.xsph_and_commit()
         else:
@@ -97,6 +135,78 @@ class WcsphPairLoops(HalfPairLoops):
                 if st == IN_CUP or st == SPILLED:
                     q = c2 * ti.max(rho - 1.0, 0.0) / (rho * rho)
                 pt.lam[i] = q
+
+    @ti.func
+    def pressure_pass(self):
+        """q_i = p_i / (rho_0 rho~_i^2) from the integrated density into ``lam``, and each
+        pair's grad W~_ij at x^n for the force and density-rate passes."""
+        pt = self.particles
+        grid = self.grid
+        c2 = ti.static(self.prm.sound_speed ** 2)
+        ti.loop_config(serialize=True)
+        for k in range(self.prm.num_particles):
+            if self.is_row(k):
+                i = grid.row_particle[k]
+                pi = pt.pos[i]
+                for p in range(self.pair_start[k], self.pair_start[k + 1]):
+                    _, g, _ = self.terms.pair_terms(pi - pt.pos[self.pair_j[p]])
+                    self.pair_grad[p] = g
+                st = pt.state[i]
+                rho = pt.density[i]
+                q = 0.0
+                if st == IN_CUP or st == SPILLED:
+                    q = c2 * ti.max(rho - 1.0, 0.0) / (rho * rho)
+                pt.lam[i] = q
+
+    @ti.func
+    def density_rate_pass(self, dt: ti.f32):
+        """rho~_i += dt d rho~_i/dt, delta-SPH (Molteni & Colagrossi 2009, with the
+        hydrostatic correction of Fourtakas et al. 2019):
+        d rho~_i/dt = sum_j (v_i - v_j) . grad W~_ij
+        + delta h c sum_j 2 (rho~_j - rho~_i - (rho~H_j - rho~H_i)) (x_j - x_i) . grad W~_ij
+        / |x_ij|^2, with rho~H_j - rho~H_i = (a_cup - g) . (x_i - x_j) / c^2: the density of
+        liquid at rest in its cup, which the diffusion would otherwise even out (with g alone,
+        a cup accelerated sideways at 2 m/s^2 tilts the surface 2 deg past atan(a / g)).
+
+        The velocities are the new ones, v^(n+1): with v^n, density and velocity would form a
+        forward-Euler pair and every acoustic mode would grow. A particle keeps the density it
+        was given, so one at the free surface stays at rest density and the liquid below it
+        keeps its hydrostatic head, where the kernel-deficient sum drops a kernel-deep layer
+        to zero pressure (``docs/liquid.md``)."""
+        pt = self.particles
+        grid = self.grid
+        diffusion = ti.static(2.0 * self.prm.density_diffusion * self.prm.h
+                              * self.prm.sound_speed)
+        inv_c2 = ti.static(1.0 / self.prm.sound_speed ** 2)
+        P = ti.static(self.prm.particles_per_env)
+        eta2 = ti.static(0.01 * self.prm.h2)
+        ti.loop_config(serialize=True)
+        for k in range(self.prm.num_particles):
+            if self.is_row(k):
+                i = grid.row_particle[k]
+                pi = pt.pos[i]
+                vi = pt.vel_raw[i]
+                ri = pt.density[i]
+                rate = self.partial_rho[i]
+                gradient = inv_c2 * self.specific_force[i // P]  # -grad rho~H
+                for p in range(self.pair_start[k], self.pair_start[k + 1]):
+                    j = self.pair_j[p]
+                    g = self.pair_grad[p]
+                    dx = pi - pt.pos[j]
+                    flux = (vi - pt.vel_raw[j]).dot(g)  # symmetric in i, j
+                    jump = pt.density[j] - ri - gradient.dot(dx)
+                    diff = -diffusion * jump * dx.dot(g) / (dx.dot(dx) + eta2)  # antisymmetric
+                    rate += flux + diff
+                    self.partial_rho[j] += flux - diff
+                self.partial_rho[i] = 0.0
+                pt.density_rate[i] = rate
+        ti.loop_config(serialize=True)
+        for k in range(self.prm.num_particles):
+            if self.is_row(k):
+                i = grid.row_particle[k]
+                st = pt.state[i]
+                if st == IN_CUP or st == SPILLED:
+                    pt.density[i] += dt * pt.density_rate[i]
 
     @ti.func
     def force_pass(self, s: ti.i32, dt: ti.f32):

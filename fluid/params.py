@@ -29,6 +29,8 @@ class SolverParams:
     scheme: str  # "pbf" (position projection) or "wcsph" (pressure force, layout_wcsph.py)
     sound_speed: float  # c (m/s) of the "wcsph" equation of state
     artificial_viscosity: float  # Monaghan's alpha ("wcsph")
+    density_mode: str  # "summation" or "continuity" (integrated, delta-SPH; "wcsph" only)
+    density_diffusion: float  # delta of the delta-SPH density diffusion ("continuity")
     pair_loops: str  # "half" or "full" (see layout_half.py / layout_full.py)
     is_cpu: bool
     serial_small_loops: bool  # per-env loops run serially (CPU, few envs: no pool dispatch)
@@ -74,7 +76,8 @@ class SolverParams:
     def build(*, num_envs: int, particles_per_env: int, spacing: float, smoothing_ratio: float,
               solver_iterations: int, max_substeps: int, pair_loops: str, is_cpu: bool,
               scheme: str, sound_speed: float, artificial_viscosity: float,
-              rest_density: float, relaxation: float, scorr_k: float, scorr_dq: float,
+              density_mode: str, density_diffusion: float, rest_density: float,
+              relaxation: float, scorr_k: float, scorr_dq: float,
               xsph_viscosity: float, vorticity_epsilon: float, rest_speed: float,
               rest_substeps: int, max_boxes: int) -> SolverParams:
         s = float(spacing)
@@ -104,6 +107,8 @@ class SolverParams:
             scheme=scheme,
             sound_speed=float(sound_speed),
             artificial_viscosity=float(artificial_viscosity),
+            density_mode=density_mode,
+            density_diffusion=float(density_diffusion),
             pair_loops=pair_loops,
             is_cpu=is_cpu,
             serial_small_loops=is_cpu and num_envs <= 8,

@@ -39,7 +39,7 @@ from .layout_full import FullPairLoops
 from .layout_half import HalfPairLoops
 from .layout_wcsph import WcsphPairLoops
 from .neighbours import NeighbourGrid
-from .params import SolverParams
+from .params import GRAVITY, SolverParams
 from .particles import FROZEN, IN_CUP, INACTIVE, REDUCE_COLUMNS, SPILLED, ParticleFields
 from .pose import as_pose_array, quat_to_matrix
 from .substep import SubstepLoops
@@ -51,6 +51,9 @@ SLEEP_DISTANCE = 1e-4  # m
 SLEEP_ANGLE = 2e-3  # rad; above float32 quaternion noise
 PAIR_LOOPS = ("auto", "half", "full")
 SCHEMES = ("pbf", "wcsph")
+DENSITY_MODES = ("continuity", "summation")
+# Monaghan's alpha per WCSPH density mode: summation's surface layer needs more to settle.
+DEFAULT_ARTIFICIAL_VISCOSITY = {"continuity": 0.02, "summation": 0.04}
 # XSPH per substep: PBF needs it against its projection jitter; WCSPH's artificial viscosity
 # does that job, and XSPH at its ~4x more substeps would double the slosh damping.
 DEFAULT_XSPH = {"pbf": 0.01, "wcsph": 0.0}
@@ -114,8 +117,17 @@ class PBFFluid:
         sound_speed: c (m/s) of the "wcsph" equation of state; the hydrostatic compression at
             depth d is g d / c^2 (2.7% at 7 cm for the default 5 m/s).
         artificial_viscosity: Monaghan's alpha of the "wcsph" scheme (the kinematic
-            viscosity it adds is about alpha c h / 10); below ~0.03 the liquid does not
-            settle at this resolution.
+            viscosity it adds is about alpha c h / 10). None: 0.02 with density_mode
+            "continuity", 0.04 with "summation" (whose liquid does not settle below ~0.03).
+        density_mode: how each particle's density is found. "continuity" ("wcsph" only; the
+            default with it): integrated from the velocity divergence with delta-SPH density
+            diffusion (``layout_wcsph.py``), so the surface keeps rest density and the liquid
+            below it its hydrostatic head. "summation" (the default with "pbf"): the kernel
+            sum over the neighbours, which falls short within a kernel radius of the free
+            surface, so under WCSPH that layer carries no pressure and holds liquid back at
+            a lip (``docs/liquid.md``).
+        density_diffusion: delta of the "continuity" density diffusion (dimensionless; 0.1 is
+            the usual delta-SPH value).
         max_substep_dt: cap on the substep (s); keeps gravity compression per substep small.
         smoothing_ratio: kernel radius h / s.
         xsph_viscosity: XSPH coefficient c (dimensionless, weights normalised to sum ~1);
@@ -164,7 +176,9 @@ class PBFFluid:
         solver_iterations: int = 3,
         scheme: str = "pbf",
         sound_speed: float = 5.0,
-        artificial_viscosity: float = 0.04,
+        artificial_viscosity: float | None = None,
+        density_mode: str | None = None,
+        density_diffusion: float = 0.1,
         max_substep_dt: float = 1.0 / 300.0,
         smoothing_ratio: float = 2.0,
         xsph_viscosity: float | None = None,
@@ -194,6 +208,18 @@ class PBFFluid:
             raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
         if xsph_viscosity is None:
             xsph_viscosity = DEFAULT_XSPH[scheme]
+        if density_mode is None:
+            # PBF projects positions onto the summed density.
+            density_mode = "continuity" if scheme == "wcsph" else "summation"
+        if density_mode not in DENSITY_MODES:
+            raise ValueError(f"density_mode must be one of {DENSITY_MODES}, got {density_mode!r}")
+        if density_mode == "continuity" and scheme != "wcsph":
+            raise ValueError('density_mode="continuity" needs scheme="wcsph"; "pbf" projects '
+                             "onto the summed density")
+        if artificial_viscosity is None:
+            artificial_viscosity = DEFAULT_ARTIFICIAL_VISCOSITY[density_mode]
+        if not (math.isfinite(density_diffusion) and density_diffusion >= 0):
+            raise ValueError(f"density_diffusion must be finite and >= 0, got {density_diffusion}")
         if not (sound_speed > 0 and artificial_viscosity >= 0):
             raise ValueError("sound_speed must be > 0 (m/s) and artificial_viscosity >= 0")
         if solver_iterations < 1 or max_substeps < 1 or max_substep_dt <= 0:
@@ -241,12 +267,16 @@ class PBFFluid:
         self.N = E * self.P
         self.scorr_n = int(scorr_n)
         self.sleep_after = None if sleep_after is None else float(sleep_after)
+        self.integrates_density = density_mode == "continuity"
+        self.sound_speed = float(sound_speed)
+        self._cup_velocity = np.zeros((E, 3), np.float64)  # m/s over the last step
 
         # ------------------------------------------------------------ the solver's parts
         prm = SolverParams.build(
             num_envs=E, particles_per_env=self.P, spacing=s, smoothing_ratio=smoothing_ratio,
             solver_iterations=solver_iterations, max_substeps=max_substeps,
             scheme=scheme, sound_speed=sound_speed, artificial_viscosity=artificial_viscosity,
+            density_mode=density_mode, density_diffusion=density_diffusion,
             pair_loops=pair_loops, is_cpu=self.arch == ti.cpu, rest_density=self.rest_density,
             relaxation=relaxation, scorr_k=scorr_k, scorr_dq=scorr_dq,
             xsph_viscosity=xsph_viscosity, vorticity_epsilon=vorticity_epsilon,
@@ -352,9 +382,11 @@ class PBFFluid:
             vel = np.zeros((self.N, 3), np.float32)
             state = np.zeros(self.N, np.int32)
             rest = np.zeros(self.N, np.int32)
+            density = np.ones(self.N, np.float32)
         else:
             pos, vel = pt.pos.to_numpy(), pt.vel.to_numpy()
             state, rest = pt.state.to_numpy(), pt.rest_count.to_numpy()
+            density = pt.density.to_numpy() if self.integrates_density else None
         pose32 = poses.astype(np.float32)
         for k, e in enumerate(envs):
             c = self.cavities[e]
@@ -375,11 +407,23 @@ class PBFFluid:
             rest[sl] = 0
             pos[e * P: e * P + len(local)] = world
             state[e * P: e * P + len(local)] = IN_CUP
+            if self.integrates_density:
+                self._cup_velocity[e] = 0.0
+                # At rest: rest density plus the hydrostatic compression g depth / c^2.
+                depth = np.maximum(float(fills[k]) - local[:, 2] + self.cavity_offset[e], 0.0)
+                density[sl] = 1.0
+                density[e * P: e * P + len(local)] = 1.0 + GRAVITY * depth / self.sound_speed**2
             self._prev_pose[e] = pose32[k]
         pt.pos.from_numpy(pos)
         pt.vel.from_numpy(vel)
         pt.state.from_numpy(state)
         pt.rest_count.from_numpy(rest)
+        if self.integrates_density:
+            pt.density.from_numpy(density)
+            wall_psi = pt.wall_psi.to_numpy()
+            for e in envs:
+                wall_psi[e * P: (e + 1) * P] = -1.0  # the wall's part is added at the next step
+            pt.wall_psi.from_numpy(wall_psi)
         self._force_rebuild(envs)
         pt.reduce(self._out)
         wrench = self._wrench.copy()
@@ -418,6 +462,15 @@ class PBFFluid:
         self.last_num_substeps = n
         pose_mats = substep_pose_matrices(self._prev_pose.astype(np.float64), poses, n,
                                           self.max_substeps)
+        if self.integrates_density:
+            velocity = (poses[:, :3] - self._prev_pose[:, :3].astype(np.float64)) / dt
+            acceleration = (velocity - self._cup_velocity) / dt
+            # Past g the liquid is not near rest in its cup; the diffusion's reference stays
+            # bounded when a cup is jerked.
+            norm = np.linalg.norm(acceleration, axis=1, keepdims=True)
+            acceleration *= np.minimum(1.0, GRAVITY / np.maximum(norm, 1e-12))
+            self.loops.set_cup_acceleration(acceleration)
+            self._cup_velocity = velocity.astype(np.float32).astype(np.float64)  # as stored
         self.loops.run_step(pose_mats, n, dt / n, self._out)
         self._collect(dt)
         self._prev_pose = poses.astype(np.float32)
@@ -516,7 +569,7 @@ class PBFFluid:
         pt = self.particles
         st = pt.state.to_numpy()
         E, P = self.num_envs, self.P
-        return {
+        state = {
             "positions": pt.pos.to_numpy().reshape(E, P, 3),
             "velocities": pt.vel.to_numpy().reshape(E, P, 3),
             "active": (st != INACTIVE).reshape(E, P),
@@ -530,6 +583,11 @@ class PBFFluid:
             "still_pose": (self._prev_pose if self._still_pose is None
                            else self._still_pose).astype(np.float32),
         }
+        if self.integrates_density:
+            state["density"] = pt.density.to_numpy().reshape(E, P)
+            state["wall_psi"] = pt.wall_psi.to_numpy().reshape(E, P)
+            state["cup_velocity"] = self._cup_velocity.astype(np.float32)
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         E, P = self.num_envs, self.P
@@ -537,6 +595,8 @@ class PBFFluid:
                   "spilled": (E, P), "frozen": (E, P), "rest_steps": (E, P),
                   "prev_pose": (E, 7), "max_speed": (1,), "wrench": (E, 6),
                   "still_time": (1,), "still_pose": (E, 7)}
+        if self.integrates_density:
+            shapes |= {"density": (E, P), "wall_psi": (E, P), "cup_velocity": (E, 3)}
         arrs: dict[str, NDArray] = {}
         for k, shp in shapes.items():
             if k not in state:
@@ -558,6 +618,10 @@ class PBFFluid:
         pt.vel.from_numpy(arrs["velocities"].astype(np.float32).reshape(-1, 3))
         pt.state.from_numpy(st.reshape(-1))
         pt.rest_count.from_numpy(arrs["rest_steps"].astype(np.int32).reshape(-1))
+        if self.integrates_density:
+            pt.density.from_numpy(arrs["density"].astype(np.float32).reshape(-1))
+            pt.wall_psi.from_numpy(arrs["wall_psi"].astype(np.float32).reshape(-1))
+            self._cup_velocity = arrs["cup_velocity"].astype(np.float64)
         self._prev_pose = arrs["prev_pose"].astype(np.float32)
         self._force_rebuild()
         pt.reduce(self._out)

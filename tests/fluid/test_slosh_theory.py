@@ -4,8 +4,9 @@ Tolerances are the liquid-fidelity targets where this scheme meets them: first m
 of w^2 = g k tanh(k d), steady-acceleration surface within 1 deg of atan(a / g), the cup
 feeling -m a.  The default PBF scheme misses them at this resolution (mode 9-14% fast, surface
 1.9-3 deg short, zeta 0.16-0.22; ``docs/liquid.md``), so these tests are specific to the
-pressure-force scheme.  Its damping ratio is bounded at 0.11 (measured 0.06-0.11, falling
-with the cup's radius); water's is about 0.01 and the issue's target 0.05.
+pressure-force scheme.  Its damping ratio falls with the cup's radius (the loss sits at the
+walls), so each cup has its own bound, under what the summed-density WCSPH gave (0.107, 0.064,
+0.062); water's is about 0.01 and the fidelity target 0.05.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from fluid import validation
 SPACING = 0.005  # m, the env's default resolution
 DT = 0.005  # s, the env's physics step
 CUPS = [(0.025, 0.06), (0.035, 0.07), (0.04, 0.09)]  # (inner radius, fill) in m
+MAX_DAMPING = {0.025: 0.09, 0.035: 0.06, 0.04: 0.055}  # per inner radius (module docs)
 
 
 def _cavity(radius: float, fill: float) -> fluid.CupCavity:
@@ -50,7 +52,7 @@ def test_first_mode_damping_and_surface_tilt_follow_theory(wcsph, radius, fill) 
     decay = validation.free_decay(wcsph, radius, amplitude=0.005, seconds=1.5, dt=DT)
     assert decay.clean, decay
     assert abs(decay.frequency_hz / decay.theory_hz - 1) < 0.05, decay
-    assert 0 < decay.damping_ratio < 0.11, decay
+    assert 0 < decay.damping_ratio < MAX_DAMPING[radius], decay
     a = 2.0
     tilt, force_x = validation.steady_tilt(wcsph, radius, acceleration=a, dt=DT)
     assert abs(tilt - validation.surface_tilt_deg(a)) < 1.0, tilt
@@ -64,8 +66,9 @@ def test_settles_and_holds_through_a_hard_shake(wcsph) -> None:
     _settle(wcsph, radius, fill, rim=0.10)
     n0 = int(wcsph.num_active()[0])
     # A weakly compressible liquid never comes fully to rest: its particles keep an acoustic
-    # jitter (about 0.09 m/s on average here, against PBF's 0.02). Bounded, not growing.
-    assert float(np.linalg.norm(wcsph.velocities()[0][:n0], axis=1).mean()) < 0.15
+    # jitter. With the integrated density it is PBF's (about 0.02 m/s on average); the summed
+    # density's zero-pressure surface layer kept it at about 0.09.
+    assert float(np.linalg.norm(wcsph.velocities()[0][:n0], axis=1).mean()) < 0.05
     cavity = wcsph.cavities[0]
     worst = -1.0
     for k in range(120):
@@ -90,3 +93,37 @@ def test_scheme_choices_are_checked() -> None:
         fluid.PBFFluid(cav, fill_height=0.05, scheme="sph")
     with pytest.raises(ValueError, match='runs on the "half" pair loops'):
         fluid.PBFFluid(cav, fill_height=0.05, scheme="wcsph", pair_loops="full")
+    with pytest.raises(ValueError, match=r"density_mode must be one of \('continuity', "
+                                         r"'summation'\)"):
+        fluid.PBFFluid(cav, fill_height=0.05, scheme="wcsph", density_mode="sum")
+    with pytest.raises(ValueError, match='density_mode="continuity" needs scheme="wcsph"'):
+        fluid.PBFFluid(cav, fill_height=0.05, density_mode="continuity")
+
+
+def test_integrated_density_starts_hydrostatic_and_resumes_exactly(wcsph) -> None:
+    """The continuity density is state: a reset starts it at rho_0 (1 + g depth / c^2), so
+    the column neither collapses nor springs up, and a run resumed from ``state_dict`` (which
+    carries it, the wall's part and the cups' velocity) repeats the original bit for bit."""
+    radius, fill = 0.035, 0.07
+    _settle(wcsph, radius, fill, seconds=0.2)
+    n0 = int(wcsph.num_active()[0])
+    state = wcsph.state_dict()
+    density = state["density"][0, :n0]
+    local_z = wcsph.positions()[0][:n0, 2] - 0.004
+    expected = 1.0 + validation.GRAVITY * np.clip(fill - local_z, 0.0, None) / 5.0**2
+    interior = (local_z > 0.01) & (local_z < fill - 0.01)
+    assert np.abs(density[interior] - expected[interior]).max() < 0.01
+    # Pressure reaches the top layer: no kernel-deep band at rest density.
+    assert density[local_z > fill - 0.008].mean() > 1.0 + 0.5 * validation.GRAVITY * 0.0025 / 25
+    poses = [np.array([[0.002 * k, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]) for k in range(1, 7)]
+    for pose in poses[:3]:
+        wcsph.step(pose, DT)
+    saved = wcsph.state_dict()
+    for pose in poses[3:]:
+        wcsph.step(pose, DT)
+    reference = wcsph.positions(), wcsph.state_dict()["density"]
+    wcsph.load_state_dict(saved)
+    for pose in poses[3:]:
+        wcsph.step(pose, DT)
+    np.testing.assert_array_equal(wcsph.positions(), reference[0])
+    np.testing.assert_array_equal(wcsph.state_dict()["density"], reference[1])

@@ -3,13 +3,12 @@
     python benchmarks/fluid_fidelity.py --variants base xsph=0 iterations=6 \\
         "substep=0.001667" --radius 0.035 --fill 0.07
 
-For each variant (``name`` or ``key=value[,key=value]`` of ``PBFFluid`` arguments, with
-``substep`` short for ``max_substep_dt`` and ``xsph`` for ``xsph_viscosity``; e.g.
-``scheme=wcsph``) a cylinder of radius R filled to h is settled, then rung down and
-accelerated as in ``fluid.validation``: first-mode frequency and damping ratio against
-w^2 = g k tanh(k h), k = 1.8412 / R, and the steady-acceleration surface tilt against
-atan(a / g).  A decay that is not one (liquid boiled over, or no damped cosine fits) is
-printed as unstable.
+For each variant (``base`` or ``key=value[,key=value]`` of ``PBFFluid`` arguments, as
+``fluid.validation.solver_options`` reads them; e.g. ``scheme=wcsph,density=continuity``)
+a cylinder of radius R filled to h is settled, then rung down and accelerated as in
+``fluid.validation``: first-mode frequency and damping ratio against w^2 = g k tanh(k h),
+k = 1.8412 / R, and the steady-acceleration surface tilt against atan(a / g).  A decay that
+is not one (liquid boiled over, or no damped cosine fits) is printed as unstable.
 
 Every figure is printed beside its theory; nothing is timed.
 """
@@ -24,10 +23,6 @@ import fluid
 from fluid import validation
 from fmb_tasks import cli
 
-ALIASES = {"substep": "max_substep_dt", "xsph": "xsph_viscosity", "iterations":
-           "solver_iterations"}
-INTEGER_OPTIONS = ("solver_iterations",)
-TEXT_OPTIONS = ("scheme",)
 DT = 0.005  # s, one step of the host (the env's physics step)
 
 
@@ -44,20 +39,6 @@ class Args:
     tilt: bool = True  # also measure the steady-acceleration surface tilt
 
 
-def parse_variant(text: str) -> tuple[str, dict[str, Any]]:
-    if text == "base":
-        return text, {}
-    options: dict[str, Any] = {}
-    for item in text.split(","):
-        key, eq, value = item.partition("=")
-        if not eq:
-            raise ValueError(f"variant {text!r}: each item must be KEY=VALUE (or 'base')")
-        key = ALIASES.get(key, key)
-        options[key] = (value if key in TEXT_OPTIONS else int(value) if key in INTEGER_OPTIONS
-                        else float(value))
-    return text, options
-
-
 def _settled(args: Args, options: dict[str, Any]) -> fluid.PBFFluid:
     cavity = fluid.CupCavity.cylinder(radius=args.radius, height=args.fill + 0.05,
                                       wall_thickness=0.003)
@@ -68,7 +49,7 @@ def _settled(args: Args, options: dict[str, Any]) -> fluid.PBFFluid:
 
 
 def main(args: Args) -> None:
-    variants = [parse_variant(v) for v in args.variants]
+    variants = [(v, validation.solver_options(v)) for v in args.variants]
     rows = []
     for name, options in variants:
         sim = _settled(args, options)

@@ -1,19 +1,23 @@
 """Static tilt against geometry: when a cup starts to lose liquid, and how much it loses.
 
-    python benchmarks/spill_onset.py --schemes pbf wcsph
+    python benchmarks/spill_onset.py --solvers base scheme=wcsph,density=continuity
 
 For one cup of each family (the train distribution's first draw) filled to ``--fill-fraction``
 of its cavity, geometry gives the tilt at which the level surface reaches the rim
 (``fluid.validation.spill_onset_deg``; for a cylinder atan((H - h) / R)) and the fraction lost
 beyond it.  Each solver tilts the cup there slowly (smoothstep over 1.5 s), holds it 1.5 s, and
 its spilled fraction is printed beside geometry's, at the onset minus ``--below`` degrees
-(geometry: nothing) and plus ``--above`` degrees.  Nothing is timed.
+(geometry: nothing) and plus ``--above`` degrees.  Past the onset geometry is also given with
+the surface one particle spacing above the lip, where a particle liquid's top layer stays
+(``docs/liquid.md``).  Each solver is ``base`` or ``key=value[,key=value]`` of ``PBFFluid``
+arguments (``fluid.validation.solver_options``).  Nothing is timed.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -28,7 +32,7 @@ DT = 0.005  # s, the env's physics step
 
 @dataclass
 class Args:
-    schemes: list[str] = field(default_factory=lambda: ["pbf"])
+    solvers: list[str] = field(default_factory=lambda: ["base"])
     fill_fraction: float = 0.7
     """Fill height over cavity height (the splits draw 0.5-0.7)."""
     below: float = 5.0
@@ -48,14 +52,14 @@ def family_cups(fill_fraction: float) -> list[tuple[str, fluid.CupCavity, float,
     return cups
 
 
-def solver_for(cups: list, scheme: str, spacing: float) -> fluid.PBFFluid:
+def solver_for(cups: list, options: dict[str, Any], spacing: float) -> fluid.PBFFluid:
     """One solver (one compile) with room for every cup."""
     capacity = max(len(c.lattice_fill(f, spacing)) for _, c, _, f in cups)
     points = max(len(c.inner_polyline()) for _, c, _, _ in cups)
     _, first, floor, fill = cups[0]
     return fluid.PBFFluid(first, fill_height=fill, particle_spacing=spacing,
-                          cavity_offset=floor, scheme=scheme, particle_capacity=capacity,
-                          profile_capacity=points)
+                          cavity_offset=floor, particle_capacity=capacity,
+                          profile_capacity=points, **options)
 
 
 def measured_spill(sim: fluid.PBFFluid, cavity: fluid.CupCavity, floor: float, fill: float,
@@ -66,35 +70,36 @@ def measured_spill(sim: fluid.PBFFluid, cavity: fluid.CupCavity, floor: float, f
 
 
 def main(args: Args) -> None:
-    for scheme in args.schemes:
-        if scheme not in fluid.SCHEMES:
-            raise ValueError(f"unknown scheme {scheme!r}; valid: {list(fluid.SCHEMES)}")
+    solvers = {name: validation.solver_options(name) for name in args.solvers}
     cups = family_cups(args.fill_fraction)
     rows = []
     for family, cavity, floor, fill in cups:
         onset = validation.spill_onset_deg(cavity, fill)
         over = min(onset + args.above, 85.0)
         expected = validation.spill_fraction_expected(cavity, fill, math.radians(over))
-        rows.append([family, cavity, floor, fill, onset, over, expected])
+        one_layer = validation.spill_fraction_expected(cavity, fill, math.radians(over),
+                                                       head=args.spacing)
+        rows.append([family, cavity, floor, fill, onset, over, expected, one_layer])
     measured = {}
-    for scheme in args.schemes:
-        sim = solver_for(cups, scheme, args.spacing)
-        for family, cavity, floor, fill, onset, over, _ in rows:
+    for scheme, options in solvers.items():
+        sim = solver_for(cups, options, args.spacing)
+        for family, cavity, floor, fill, onset, over, _, _ in rows:
             below = measured_spill(sim, cavity, floor, fill, onset - args.below)
             above = measured_spill(sim, cavity, floor, fill, over)
             measured[scheme, family] = (below, above)
             print(f"{scheme} {family}: {below:.4f} at {onset - args.below:.1f} deg, "
                   f"{above:.4f} at {over:.1f} deg", flush=True)
     print(f"\nfill {args.fill_fraction:.0%} of the cavity, spacing {args.spacing * 1e3:.1f} mm")
-    head = " | ".join(f"{s}: spilled below / above" for s in args.schemes)
+    head = " | ".join(f"{s}: spilled below / above" for s in solvers)
     print(f"| family | rim R (cm) | rim H (cm) | fill (cm) | onset (deg) | above (deg) | "
-          f"geometry above | {head} |")
-    print("|---" * (7 + len(args.schemes)) + "|")
-    for family, cavity, _, fill, onset, over, expected in rows:
+          f"geometry above | surface a spacing over the lip | {head} |")
+    print("|---" * (8 + len(solvers)) + "|")
+    for family, cavity, _, fill, onset, over, expected, one_layer in rows:
         cells = " | ".join(f"{measured[s, family][0]:.1%} / {measured[s, family][1]:.1%}"
-                           for s in args.schemes)
+                           for s in solvers)
         print(f"| {family} | {cavity.rim_radius * 100:.2f} | {cavity.rim_height * 100:.2f} | "
-              f"{fill * 100:.2f} | {onset:.1f} | {over:.1f} | {expected:.1%} | {cells} |")
+              f"{fill * 100:.2f} | {onset:.1f} | {over:.1f} | {expected:.1%} | "
+              f"{one_layer:.1%} | {cells} |")
 
 
 if __name__ == "__main__":

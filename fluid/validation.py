@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +27,28 @@ from .cavity import CupCavity
 from .pbf import PBFFluid
 
 GRAVITY = 9.81  # m/s^2
+# Short names of ``PBFFluid`` arguments in ``solver_options``.
+OPTION_ALIASES = {"substep": "max_substep_dt", "xsph": "xsph_viscosity",
+                  "iterations": "solver_iterations", "density": "density_mode",
+                  "delta": "density_diffusion"}
+_INTEGER_OPTIONS = ("solver_iterations",)
+_TEXT_OPTIONS = ("scheme", "density_mode", "pair_loops")
+
+
+def solver_options(text: str) -> dict[str, Any]:
+    """``PBFFluid`` keyword arguments from ``base`` (none) or ``key=value[,key=value]``,
+    with the short names of ``OPTION_ALIASES`` (e.g. ``scheme=wcsph,density=continuity``)."""
+    options: dict[str, Any] = {}
+    if text == "base":
+        return options
+    for item in text.split(","):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise ValueError(f"solver variant {text!r}: each item must be KEY=VALUE (or 'base')")
+        key = OPTION_ALIASES.get(key, key)
+        options[key] = (value if key in _TEXT_OPTIONS else int(value)
+                        if key in _INTEGER_OPTIONS else float(value))
+    return options
 
 
 def first_mode_hz(radius: float, depth: float) -> float:
@@ -164,9 +187,11 @@ def _segment_area(radius: NDArray, bound: NDArray) -> NDArray:
     return np.pi * radius**2 - cut
 
 
-def retained_volume(cavity: CupCavity, tilt_rad: float, slices: int = 4000) -> float:
+def retained_volume(cavity: CupCavity, tilt_rad: float, slices: int = 4000,
+                    head: float = 0.0) -> float:
     """Most liquid (m^3) the cavity holds at rest when tilted by ``tilt_rad``: the part below
-    the level plane through the rim's lowest point (integrated slice by slice over z)."""
+    the level plane through the rim's lowest point (integrated slice by slice over z), or
+    ``head`` metres above it (a surface held above the lip; the cavity ends at the rim)."""
     z = (np.arange(slices) + 0.5) * cavity.rim_height / slices
     dz = cavity.rim_height / slices
     s, c = math.sin(tilt_rad), math.cos(tilt_rad)
@@ -175,16 +200,18 @@ def retained_volume(cavity: CupCavity, tilt_rad: float, slices: int = 4000) -> f
     # The cavity is symmetric, so take the tilt that makes cup-frame up (s, 0, c): the lowest
     # rim point is at x = -R_rim, level c H - s R_rim, and in the slice at height z the liquid
     # fills x s + z c <= c H - s R_rim.
-    level = c * cavity.rim_height - s * cavity.rim_radius
+    level = c * cavity.rim_height - s * cavity.rim_radius + head
     bound = (level - z * c) / s
     return float(np.sum(_segment_area(cavity.radius_at(z), bound)) * dz)
 
 
-def spill_fraction_expected(cavity: CupCavity, fill: float, tilt_rad: float) -> float:
+def spill_fraction_expected(cavity: CupCavity, fill: float, tilt_rad: float,
+                            head: float = 0.0) -> float:
     """Fraction of a fill (m above the floor) that runs out when the cup is tilted statically
-    by ``tilt_rad`` and the liquid comes to rest."""
+    by ``tilt_rad`` and the liquid comes to rest, its surface ``head`` metres above the rim's
+    lowest point (0: geometry)."""
     volume = cavity.volume_below(fill)
-    return max(0.0, 1.0 - retained_volume(cavity, tilt_rad) / volume)
+    return max(0.0, 1.0 - retained_volume(cavity, tilt_rad, head=head) / volume)
 
 
 def spill_onset_deg(cavity: CupCavity, fill: float) -> float:

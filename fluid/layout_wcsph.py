@@ -108,13 +108,20 @@ class WcsphPairLoops(HalfPairLoops):
                                            pt.predicted[i])
 
     @ti.func
+    def pressure_term(self, rho: ti.f32, st: ti.i32) -> ti.f32:
+        """q = p / (rho_0 rho~^2) = c^2 max(rho~ - 1, 0) / rho~^2 of a moving particle, else 0."""
+        q = 0.0
+        if st == IN_CUP or st == SPILLED:
+            q = ti.static(self.prm.sound_speed ** 2) * ti.max(rho - 1.0, 0.0) / (rho * rho)
+        return q
+
+    @ti.func
     def density_pass(self):
         """rho~_i = sum_j W~_ij + Psi~(d_i) and q_i = p_i / (rho_0 rho~_i^2) into ``lam``."""
         pt = self.particles
         terms = self.terms
         grid = self.grid
         pf = ti.static(pt.predicted)
-        c2 = ti.static(self.prm.sound_speed ** 2)
         ti.loop_config(serialize=True)
         for k in range(self.prm.num_particles):
             if self.is_row(k):
@@ -131,10 +138,7 @@ class WcsphPairLoops(HalfPairLoops):
                 st = pt.state[i]
                 if st == IN_CUP and pt.wall_dist[i] < self.prm.h:
                     rho += terms.wall_table(terms.wall_density_table, pt.wall_dist[i])
-                q = 0.0
-                if st == IN_CUP or st == SPILLED:
-                    q = c2 * ti.max(rho - 1.0, 0.0) / (rho * rho)
-                pt.lam[i] = q
+                pt.lam[i] = self.pressure_term(rho, st)
 
     @ti.func
     def pressure_pass(self):
@@ -142,7 +146,6 @@ class WcsphPairLoops(HalfPairLoops):
         pair's grad W~_ij at x^n for the force and density-rate passes."""
         pt = self.particles
         grid = self.grid
-        c2 = ti.static(self.prm.sound_speed ** 2)
         ti.loop_config(serialize=True)
         for k in range(self.prm.num_particles):
             if self.is_row(k):
@@ -153,10 +156,7 @@ class WcsphPairLoops(HalfPairLoops):
                     self.pair_grad[p] = g
                 st = pt.state[i]
                 rho = pt.density[i]
-                q = 0.0
-                if st == IN_CUP or st == SPILLED:
-                    q = c2 * ti.max(rho - 1.0, 0.0) / (rho * rho)
-                pt.lam[i] = q
+                pt.lam[i] = self.pressure_term(rho, st)
 
     @ti.func
     def density_rate_pass(self, dt: ti.f32):

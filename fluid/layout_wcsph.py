@@ -164,9 +164,11 @@ class WcsphPairLoops(HalfPairLoops):
         hydrostatic correction of Fourtakas et al. 2019):
         d rho~_i/dt = sum_j (v_i - v_j) . grad W~_ij
         + delta h c sum_j 2 (rho~_j - rho~_i - (rho~H_j - rho~H_i)) (x_j - x_i) . grad W~_ij
-        / |x_ij|^2, with rho~H_j - rho~H_i = (a_cup - g) . (x_i - x_j) / c^2: the density of
-        liquid at rest in its cup, which the diffusion would otherwise even out (with g alone,
-        a cup accelerated sideways at 2 m/s^2 tilts the surface 2 deg past atan(a / g)).
+        / |x_ij|^2, with rho~H_j - rho~H_i = (a_cup - g) . (x_i - x_j) / c^2 where either
+        particle is in the cup (0 between two spilled ones): the density of liquid at rest in
+        its cup, which the diffusion would otherwise even out (with g alone, a cup accelerated
+        sideways at 2 m/s^2 tilts the surface 2 deg past atan(a / g)). h is the kernel radius,
+        twice the smoothing length of the delta-SPH papers, so their delta is twice ours.
 
         The velocities are the new ones, v^(n+1): with v^n, density and velocity would form a
         forward-Euler pair and every acoustic mode would grow. A particle keeps the density it
@@ -189,12 +191,17 @@ class WcsphPairLoops(HalfPairLoops):
                 ri = pt.density[i]
                 rate = self.partial_rho[i]
                 gradient = inv_c2 * self.specific_force[i // P]  # -grad rho~H
+                in_cup = pt.state[i] == IN_CUP
                 for p in range(self.pair_start[k], self.pair_start[k + 1]):
                     j = self.pair_j[p]
                     g = self.pair_grad[p]
                     dx = pi - pt.pos[j]
                     flux = (vi - pt.vel_raw[j]).dot(g)  # symmetric in i, j
-                    jump = pt.density[j] - ri - gradient.dot(dx)
+                    # A pair that has left the cup (a pouring stream) is not at rest in it.
+                    reference = 0.0
+                    if in_cup or pt.state[j] == IN_CUP:
+                        reference = gradient.dot(dx)
+                    jump = pt.density[j] - ri - reference
                     diff = -diffusion * jump * dx.dot(g) / (dx.dot(dx) + eta2)  # antisymmetric
                     rate += flux + diff
                     self.partial_rho[j] += flux - diff

@@ -126,8 +126,9 @@ class PBFFluid:
             sum over the neighbours, which falls short within a kernel radius of the free
             surface, so under WCSPH that layer carries no pressure and holds liquid back at
             a lip (``docs/liquid.md``).
-        density_diffusion: delta of the "continuity" density diffusion (dimensionless; 0.1 is
-            the usual delta-SPH value).
+        density_diffusion: delta of the "continuity" density diffusion (dimensionless; None:
+            0.1). It multiplies the kernel radius h, twice the smoothing length that the
+            delta-SPH papers multiply, so 0.1 here is their 0.2. Only with "continuity".
         max_substep_dt: cap on the substep (s); keeps gravity compression per substep small.
         smoothing_ratio: kernel radius h / s.
         xsph_viscosity: XSPH coefficient c (dimensionless, weights normalised to sum ~1);
@@ -178,7 +179,7 @@ class PBFFluid:
         sound_speed: float = 5.0,
         artificial_viscosity: float | None = None,
         density_mode: str | None = None,
-        density_diffusion: float = 0.1,
+        density_diffusion: float | None = None,
         max_substep_dt: float = 1.0 / 300.0,
         smoothing_ratio: float = 2.0,
         xsph_viscosity: float | None = None,
@@ -218,6 +219,11 @@ class PBFFluid:
                              "onto the summed density")
         if artificial_viscosity is None:
             artificial_viscosity = DEFAULT_ARTIFICIAL_VISCOSITY[density_mode]
+        if density_diffusion is None:
+            density_diffusion = 0.1
+        elif density_mode != "continuity":
+            raise ValueError('density_diffusion is a setting of density_mode="continuity"; got '
+                             f"density_mode={density_mode!r}")
         if not (math.isfinite(density_diffusion) and density_diffusion >= 0):
             raise ValueError(f"density_diffusion must be finite and >= 0, got {density_diffusion}")
         if not (sound_speed > 0 and artificial_viscosity >= 0):
@@ -422,7 +428,9 @@ class PBFFluid:
             pt.density.from_numpy(density)
             wall_psi = pt.wall_psi.to_numpy()
             for e in envs:
-                wall_psi[e * P: (e + 1) * P] = -1.0  # the wall's part is added at the next step
+                # The hydrostatic start stands for the whole density; the wall's part at the
+                # first substep is only recorded, so later changes of it are tracked.
+                wall_psi[e * P: (e + 1) * P] = -1.0
             pt.wall_psi.from_numpy(wall_psi)
         self._force_rebuild(envs)
         pt.reduce(self._out)
@@ -457,6 +465,8 @@ class PBFFluid:
         poses = self._poses(cup_poses, self.num_envs).astype(np.float32).astype(np.float64)
         if self._sleeps(poses, dt):
             self.last_num_substeps = 0
+            if self.integrates_density:
+                self._cup_velocity[:] = np.nan  # a held step: no acceleration across it
             return
         n = self._num_substeps(poses, dt)
         self.last_num_substeps = n
@@ -464,7 +474,7 @@ class PBFFluid:
                                           self.max_substeps)
         if self.integrates_density:
             velocity = (poses[:, :3] - self._prev_pose[:, :3].astype(np.float64)) / dt
-            acceleration = (velocity - self._cup_velocity) / dt
+            acceleration = np.nan_to_num((velocity - self._cup_velocity) / dt)
             # Past g the liquid is not near rest in its cup; the diffusion's reference stays
             # bounded when a cup is jerked.
             norm = np.linalg.norm(acceleration, axis=1, keepdims=True)

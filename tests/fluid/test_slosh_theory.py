@@ -98,32 +98,38 @@ def test_scheme_choices_are_checked() -> None:
         fluid.PBFFluid(cav, fill_height=0.05, scheme="wcsph", density_mode="sum")
     with pytest.raises(ValueError, match='density_mode="continuity" needs scheme="wcsph"'):
         fluid.PBFFluid(cav, fill_height=0.05, density_mode="continuity")
+    with pytest.raises(ValueError, match="density_diffusion is a setting of"):
+        fluid.PBFFluid(cav, fill_height=0.05, scheme="wcsph", density_mode="summation",
+                       density_diffusion=0.2)
 
 
 def test_integrated_density_starts_hydrostatic_and_resumes_exactly(wcsph) -> None:
     """The continuity density is state: a reset starts it at rho_0 (1 + g depth / c^2), so
     the column neither collapses nor springs up, and a run resumed from ``state_dict`` (which
-    carries it, the wall's part and the cups' velocity) repeats the original bit for bit."""
+    carries it, the wall's part and the cups' velocity) repeats the original bit for bit,
+    here under an accelerating cup, whose acceleration the density diffusion reads."""
     radius, fill = 0.035, 0.07
-    _settle(wcsph, radius, fill, seconds=0.2)
+    wcsph.set_cavities(_cavity(radius, fill), 0.004)
+    wcsph.reset(np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]), fill_height=fill)
     n0 = int(wcsph.num_active()[0])
-    state = wcsph.state_dict()
-    density = state["density"][0, :n0]
     local_z = wcsph.positions()[0][:n0, 2] - 0.004
-    expected = 1.0 + validation.GRAVITY * np.clip(fill - local_z, 0.0, None) / 5.0**2
-    interior = (local_z > 0.01) & (local_z < fill - 0.01)
-    assert np.abs(density[interior] - expected[interior]).max() < 0.01
+    expected = 1.0 + validation.GRAVITY * (fill - local_z) / 5.0**2
+    np.testing.assert_allclose(wcsph.state_dict()["density"][0, :n0], expected, atol=1e-6)
+    validation.settle(wcsph, 0.2, DT, fill_height=fill)
+    density = wcsph.state_dict()["density"][0, :n0]
+    local_z = wcsph.positions()[0][:n0, 2] - 0.004
     # Pressure reaches the top layer: no kernel-deep band at rest density.
     assert density[local_z > fill - 0.008].mean() > 1.0 + 0.5 * validation.GRAVITY * 0.0025 / 25
-    poses = [np.array([[0.002 * k, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]) for k in range(1, 7)]
-    for pose in poses[:3]:
+    poses = [np.array([[0.5 * 3.0 * (k * DT) ** 2, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
+             for k in range(1, 9)]  # 3 m/s^2 from rest
+    for pose in poses[:4]:
         wcsph.step(pose, DT)
     saved = wcsph.state_dict()
-    for pose in poses[3:]:
+    for pose in poses[4:]:
         wcsph.step(pose, DT)
     reference = wcsph.positions(), wcsph.state_dict()["density"]
     wcsph.load_state_dict(saved)
-    for pose in poses[3:]:
+    for pose in poses[4:]:
         wcsph.step(pose, DT)
     np.testing.assert_array_equal(wcsph.positions(), reference[0])
     np.testing.assert_array_equal(wcsph.state_dict()["density"], reference[1])

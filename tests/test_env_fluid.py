@@ -11,6 +11,7 @@ from transforms3d.euler import euler2quat
 
 import fluid
 import fmb_tasks  # noqa: F401
+from fmb_tasks.envs.liquid import GRAVITY
 from fmb_tasks.splits import episode_config
 
 
@@ -154,6 +155,34 @@ def test_sloshing_force_is_small_at_rest_and_appears_when_the_cup_is_jolted(liqu
     assert np.linalg.norm(base.liquid._slosh[0]) > 0.1 * weight
 
 
+def test_rigid_reference_follows_the_poses_the_liquid_was_stepped_with(liquid_env):
+    """The rigid model's acceleration is differentiated from the cup poses the liquid saw, not
+    from PhysX's velocity (which for a grasped body includes the contact solver's bias): under
+    a steady push the liquid's force on the cup and -m (a - g) from those poses agree."""
+    base = liquid_env.unwrapped
+    liquid_env.reset(seed=0, options={"config_index": 1})
+    liquid = base.liquid
+    start = base.cup.pose.raw_pose.numpy().astype(np.float64)
+    liquid.reset(start, [0], np.array([base.scene_builder.fill_heights[0]]))
+    dt, accel = 0.01, np.array([1.5, -1.0, 0.5])
+    forces, references = [], []
+    for step in range(1, 41):
+        pose = start.copy()
+        pose[0, :3] += 0.5 * accel * (step * dt) ** 2
+        liquid.step(pose, dt)
+        np.testing.assert_allclose(liquid.rigid_acceleration(dt)[0],
+                                   accel if step >= 2 else 0.5 * accel * step, atol=1e-6)
+        if step >= 20:
+            forces.append(liquid.sim.cup_wrench()[0, :3])
+            references.append(-liquid.rigid_liquid_mass[0] * (accel - GRAVITY))
+    residual = np.linalg.norm(np.mean(forces, axis=0) - np.mean(references, axis=0))
+    assert residual < 0.1 * np.linalg.norm(references[0]), (np.mean(forces, axis=0), references[0])
+    # A loaded state has no pose history: no acceleration until two new poses arrive.
+    liquid.load_state_dict(liquid.state_dict())
+    liquid.step(pose, dt)
+    assert np.all(liquid.rigid_acceleration(dt) == 0.0)
+
+
 def test_sloshing_torque_of_a_tilted_cup_at_rest_tips_it_further(liquid_env):
     """Held still at 20 degrees, the liquid's centre lies downhill of the rigid cylinder that
     the cup body carries: the sloshing torque is (l_liquid - l_rigid) x m g, about the tilt
@@ -176,7 +205,7 @@ def test_sloshing_torque_of_a_tilted_cup_at_rest_tips_it_further(liquid_env):
     rigid_com = pose[0, :3] + fluid.quat_to_matrix(pose[:, 3:])[0] @ liquid.rigid_liquid_com[0]
     for step in range(80):
         liquid.step(pose, 0.01)
-        _, torque = liquid.sloshing_wrench(np.zeros((1, 3)), pose, com, 0.01)
+        _, torque = liquid.sloshing_wrench(pose, com, 0.01)
         if step >= 50:
             x = liquid.positions()[0]
             torques.append(torque[0])

@@ -268,7 +268,6 @@ class CupTransportEnv(BaseEnv):
                 [c.platform_height for c in self.episode_configs], dtype=torch.float32)
             self.spill_fraction = torch.zeros(self.num_envs)
             self._accumulators = torch.zeros((self.num_envs, Acc.SIZE))
-            self._cup_velocity = torch.zeros((self.num_envs, 3))
         if self.fluid_enabled:
             if self.liquid is None:
                 device = "cuda" if self.gpu_sim_enabled else "cpu"
@@ -300,7 +299,6 @@ class CupTransportEnv(BaseEnv):
             self.agent.robot.set_pose(ROBOT_BASE_POSE)
             self._accumulators[env_idx] = 0.0
             self.spill_fraction[env_idx] = 0.0
-            self._cup_velocity[env_idx] = 0.0
         if self.liquid is not None:
             # Initial cup poses straight from the configs: on the GPU backend the new poses
             # are not readable from the simulator until the next fetch.
@@ -339,15 +337,11 @@ class CupTransportEnv(BaseEnv):
         if self.liquid is None or not self.fluid_two_way or self.gpu_sim_enabled:
             # GPU: applying per-step forces needs PhysX's GPU force buffers; not done yet.
             return
-        dt = 1.0 / self.sim_freq
-        velocity = self.cup.linear_velocity
-        acceleration = ((velocity - self._cup_velocity) / dt).cpu().numpy()
-        self._cup_velocity = velocity.clone()
         body = self.cup._objs[0].find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
         pose = self.cup.pose.raw_pose.cpu().numpy().astype(np.float64)
         com = (body.entity_pose * body.cmass_local_pose).p
-        force, torque = self.liquid.sloshing_wrench(acceleration, pose,
-                                                    np.asarray(com, np.float64)[None], dt)
+        force, torque = self.liquid.sloshing_wrench(pose, np.asarray(com, np.float64)[None],
+                                                    1.0 / self.sim_freq)
         body.add_force_torque(force[0].tolist(), torque[0].tolist())
 
     def _after_simulation_step(self) -> None:

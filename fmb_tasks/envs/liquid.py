@@ -69,6 +69,9 @@ class CupLiquid:
             scheme=scheme)
         self.num_envs = num_envs
         self._slosh = np.zeros((num_envs, 3))
+        # The rigid cylinder's centre (world) at the last three steps' poses, newest last: the
+        # rigid reference is differentiated from the poses the liquid was stepped with.
+        self._rigid_com_history = np.zeros((3, num_envs, 3))
 
     def load(self, assets: list[CupAsset], platform_boxes: np.ndarray,
              rigid_liquid_masses: list[float], rigid_fill_heights: list[float]) -> None:
@@ -90,13 +93,31 @@ class CupLiquid:
         full = len(env_idx) == self.num_envs
         self._slosh[env_idx] = 0.0
         self._slosh_torque[env_idx] = 0.0
+        self._rigid_com_history[:, env_idx] = self._rigid_com(
+            np.asarray(cup_poses, np.float64), env_idx)[None]
         self.sim.reset(cup_poses, env_idx=None if full else env_idx, fill_height=fills)
 
     def step(self, cup_poses: np.ndarray, dt: float) -> None:
         self.sim.step(cup_poses, dt)
+        history = np.roll(self._rigid_com_history, -1, axis=0)
+        history[-1] = self._rigid_com(np.asarray(cup_poses, np.float64))
+        self._rigid_com_history = history
 
-    def sloshing_wrench(self, cup_acceleration: np.ndarray, cup_poses: np.ndarray,
-                        body_com: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    def _rigid_com(self, cup_poses: np.ndarray, env_idx: list[int] | None = None) -> np.ndarray:
+        """World position (E, 3) of the rigid liquid cylinder's centre at ``cup_poses``."""
+        local = self.rigid_liquid_com if env_idx is None else self.rigid_liquid_com[env_idx]
+        return cup_poses[:, :3] + np.einsum("eij,ej->ei",
+                                            fluid.quat_to_matrix(cup_poses[:, 3:]), local)
+
+    def rigid_acceleration(self, dt: float) -> np.ndarray:
+        """(E, 3) acceleration (m/s^2) of the rigid liquid cylinder's centre over the last step,
+        the second difference of the poses the liquid was stepped with."""
+        newest, middle, oldest = self._rigid_com_history[::-1]
+        # NaN marks poses not yet seen after a state load: no acceleration across them.
+        return np.nan_to_num((newest - 2.0 * middle + oldest) / dt**2)
+
+    def sloshing_wrench(self, cup_poses: np.ndarray, body_com: np.ndarray,
+                        dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Force and torque (E, 3 each, world frame, torque about the body's centre of mass
         ``body_com`` (E, 3)) of the liquid on the cup beyond what the rigid model applies.
 
@@ -108,15 +129,19 @@ class CupLiquid:
         centre moving downhill tips the cup further. The rigid cylinder's own rotational
         inertia (I alpha + w x I w, ~1e-3 N m at these sizes) is left in the rigid model.
         Both are low-pass filtered with SLOSH_FILTER_TAU.
+
+        The acceleration a is that of l along the poses the liquid was stepped with, so the
+        reference and the liquid's force answer the same motion. A grasped body's PhysX
+        velocity is not its pose rate (the contact solver's bias velocity), and differencing
+        it puts a jolt into the reference at a release that the liquid never saw.
         """
         wrench = self.sim.cup_wrench()  # force, and torque about the cup frame's origin
         # The rigid body keeps the mass it was built with, spilled or not; subtract exactly what
         # PhysX applies for it.
-        rigid_force = -self.rigid_liquid_mass * (cup_acceleration - GRAVITY)
+        rigid_force = -self.rigid_liquid_mass * (self.rigid_acceleration(dt) - GRAVITY)
         raw_force = wrench[:, :3] - rigid_force
         origin = cup_poses[:, :3]
-        rigid_com = origin + np.einsum("eij,ej->ei", fluid.quat_to_matrix(cup_poses[:, 3:]),
-                                       self.rigid_liquid_com)
+        rigid_com = self._rigid_com(cup_poses)
         raw_torque = (wrench[:, 3:] - np.cross(body_com - origin, wrench[:, :3])
                       - np.cross(rigid_com - body_com, rigid_force))
         gain = dt / (SLOSH_FILTER_TAU + dt)
@@ -135,3 +160,4 @@ class CupLiquid:
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         self.sim.load_state_dict(state)
+        self._rigid_com_history[:] = np.nan

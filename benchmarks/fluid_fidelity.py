@@ -9,6 +9,10 @@ a cylinder of radius R filled to h is settled, then rung down and accelerated as
 ``fluid.validation``: first-mode frequency and damping ratio against w^2 = g k tanh(k h),
 k = 1.8412 / R, and the steady-acceleration surface tilt against atan(a / g).  A decay that
 is not one (liquid boiled over, or no damped cosine fits) is printed as unstable.
+Beside the measured damping ratio: what the variant's viscosity alone gives the mode
+(``fluid.validation.viscous_damping_ratio``, free-slip walls).  With ``--swirl``, also the
+decay rate of a vertically sheared swirl (``fluid.validation.swirl_decay``) against viscous
+theory nu (pi / d)^2: the liquid's numerical shear dissipation.
 
 Every figure is printed beside its theory; nothing is timed.
 """
@@ -37,6 +41,7 @@ class Args:
     amplitude: float = 0.005  # m, the sideways move that starts the free decay
     settle_seconds: float = 0.5  # s at rest before the measurements
     tilt: bool = True  # also measure the steady-acceleration surface tilt
+    swirl: bool = False  # also measure the sheared swirl's decay rate
 
 
 def _settled(args: Args, options: dict[str, Any]) -> fluid.PBFFluid:
@@ -56,19 +61,24 @@ def main(args: Args) -> None:
         decay = validation.free_decay(sim, args.radius, args.amplitude, args.decay_seconds, DT)
         tilt = (validation.steady_tilt(sim, args.radius, args.acceleration, DT)[0]
                 if args.tilt else math.nan)
-        rows.append((name, decay, tilt))
-        print(f"{name}: {decay} tilt {tilt:.2f} deg", flush=True)
+        swirl = validation.swirl_decay(sim, args.radius) if args.swirl else math.nan
+        viscosity = options.get("viscosity", fluid.WATER_VISCOSITY)
+        rows.append((name, decay, tilt, swirl, viscosity))
+        print(f"{name}: {decay} tilt {tilt:.2f} deg swirl {swirl:.3f} 1/s", flush=True)
     print(f"\ncylinder R = {args.radius * 100:.1f} cm, fill {args.fill * 100:.1f} cm, spacing "
           f"{args.spacing * 1000:.1f} mm, a = {args.acceleration} m/s^2")
     print(f"{'variant':>28} {'f1 (Hz)':>8} {'theory':>7} {'error':>7} {'zeta':>6} "
-          f"{'tilt (deg)':>10} {'theory':>7}")
+          f"{'viscous':>7} {'tilt (deg)':>10} {'theory':>7} {'swirl (1/s)':>11} {'viscous':>7}")
     theory_tilt = validation.surface_tilt_deg(args.acceleration)
-    for name, d, tilt in rows:
+    for name, d, tilt, swirl, viscosity in rows:
+        zeta_theory = validation.viscous_damping_ratio(args.radius, args.fill, viscosity)
+        swirl_theory = validation.viscous_swirl_rate(viscosity, args.fill)
         error = d.frequency_hz / d.theory_hz - 1
         decay = (f"{d.frequency_hz:>8.2f} {d.theory_hz:>7.2f} {error:>+7.1%} "
                  f"{d.damping_ratio:>6.3f}" if d.clean else
                  f"{'unstable: spilled ' + format(d.spilled_fraction, '.1%'):>31}")
-        print(f"{name:>28} {decay} {tilt:>10.2f} {theory_tilt:>7.2f}")
+        print(f"{name:>28} {decay} {zeta_theory:>7.4f} {tilt:>10.2f} {theory_tilt:>7.2f} "
+              f"{swirl:>11.3f} {swirl_theory:>7.3f}")
 
 
 if __name__ == "__main__":

@@ -59,7 +59,8 @@ Solver (``PBFFluid``)
 """
 
 from .cavity import CupCavity
-from .pbf import SCHEMES, PBFFluid
+from .pbf import SCHEMES, WATER_VISCOSITY, PBFFluid
 from .pose import axis_angle_quat, quat_to_matrix, slerp
 
-__all__ = ["SCHEMES", "CupCavity", "PBFFluid", "axis_angle_quat", "quat_to_matrix", "slerp"]
+__all__ = ["SCHEMES", "WATER_VISCOSITY", "CupCavity", "PBFFluid", "axis_angle_quat",
+           "quat_to_matrix", "slerp"]

@@ -217,7 +217,8 @@ class WcsphPairLoops(HalfPairLoops):
 
     @ti.func
     def force_pass(self, s: ti.i32, dt: ti.f32):
-        """a_i = -sum_j (q_i + q_j + Pi_ij) grad W~_ij - 2 q_i grad Psi~ + g, then
+        """a_i = -sum_j (q_i + q_j + Pi_ij) grad W~_ij - 2 q_i grad Psi~ + g, plus the laminar
+        viscosity 2 nu sum_j (x_ij . grad W~_ij) / (|x_ij|^2 + eta^2) v_ij, then
         v_i += dt a_i, x_i + dt v_i projected onto the boundary into ``predicted``."""
         pt = self.particles
         terms = self.terms
@@ -241,7 +242,12 @@ class WcsphPairLoops(HalfPairLoops):
                     pij = 0.0
                     if vr < 0.0:  # approaching: Monaghan's viscosity (1992), mu_ij < 0
                         pij = -visc * vr / (dx.dot(dx) + eta2)
-                    term = -(qi + pt.lam[j] + pij) * self.pair_grad[p]
+                    g = self.pair_grad[p]
+                    term = -(qi + pt.lam[j] + pij) * g
+                    if ti.static(self.prm.viscosity > 0):
+                        # Morris et al. (1997) with rho_j ~ rho_0: m_j grad W_ij / rho_0 is g.
+                        term += (ti.static(2.0 * self.prm.viscosity) * dx.dot(g)
+                                 / (dx.dot(dx) + eta2)) * (vi - pt.vel[j])
                     acc += term
                     self.partial_vec[j] -= term
                 self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])

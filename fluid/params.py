@@ -29,6 +29,7 @@ class SolverParams:
     scheme: str  # "pbf" (position projection) or "wcsph" (pressure force, layout_wcsph.py)
     sound_speed: float  # c (m/s) of the "wcsph" equation of state
     artificial_viscosity: float  # Monaghan's alpha ("wcsph")
+    viscosity: float  # kinematic viscosity nu (m^2/s) of the laminar term ("wcsph"; 0: off)
     density_mode: str  # "summation" or "continuity" (integrated, delta-SPH; "wcsph" only)
     density_diffusion: float  # delta of the delta-SPH density diffusion ("continuity")
     pair_loops: str  # "half" or "full" (see layout_half.py / layout_full.py)
@@ -76,7 +77,7 @@ class SolverParams:
     def build(*, num_envs: int, particles_per_env: int, spacing: float, smoothing_ratio: float,
               solver_iterations: int, max_substeps: int, pair_loops: str, is_cpu: bool,
               scheme: str, sound_speed: float, artificial_viscosity: float,
-              density_mode: str, density_diffusion: float, rest_density: float,
+              viscosity: float, density_mode: str, density_diffusion: float, rest_density: float,
               relaxation: float, scorr_k: float, scorr_dq: float,
               xsph_viscosity: float, vorticity_epsilon: float, rest_speed: float,
               rest_substeps: int, max_boxes: int) -> SolverParams:
@@ -107,6 +108,7 @@ class SolverParams:
             scheme=scheme,
             sound_speed=float(sound_speed),
             artificial_viscosity=float(artificial_viscosity),
+            viscosity=float(viscosity),
             density_mode=density_mode,
             density_diffusion=float(density_diffusion),
             pair_loops=pair_loops,

@@ -57,6 +57,7 @@ DEFAULT_ARTIFICIAL_VISCOSITY = {"continuity": 0.02, "summation": 0.04}
 # XSPH per substep: PBF needs it against its projection jitter; WCSPH's artificial viscosity
 # does that job, and XSPH at its ~4x more substeps would double the slosh damping.
 DEFAULT_XSPH = {"pbf": 0.01, "wcsph": 0.0}
+WATER_VISCOSITY = 1.0e-6  # m^2/s, kinematic, water at 20 C
 
 
 def _to_numpy(x: Any) -> NDArray[np.float64]:
@@ -116,9 +117,17 @@ class PBFFluid:
             also capped by the acoustic CFL condition 0.4 h / c.
         sound_speed: c (m/s) of the "wcsph" equation of state; the hydrostatic compression at
             depth d is g d / c^2 (2.7% at 7 cm for the default 5 m/s).
-        artificial_viscosity: Monaghan's alpha of the "wcsph" scheme (the kinematic
-            viscosity it adds is about alpha c h / 10). None: 0.02 with density_mode
-            "continuity", 0.04 with "summation" (whose liquid does not settle below ~0.03).
+        viscosity: the liquid's kinematic viscosity nu (m^2/s; default water's, 1e-6). The
+            "wcsph" scheme applies it as Morris et al.'s (1997) laminar term,
+            a_i = 2 nu sum_j (m_j / rho_j) (x_ij . grad W_ij) / (|x_ij|^2 + eta^2) v_ij, with a
+            free-slip wall, and caps its substep at 0.125 (h / 2)^2 / nu. At the default
+            spacing water's nu is far below the numerical dissipation (``artificial_viscosity``
+            adds about 1e-4 m^2/s); oils and syrups (1e-4 to 1e-2) are resolved. "pbf" has no
+            physical viscosity (its XSPH is numerical) and takes water's value only.
+        artificial_viscosity: Monaghan's alpha of the "wcsph" scheme: a numerical stabiliser,
+            not the liquid's viscosity (the kinematic viscosity it adds is about alpha c h / 10,
+            h the kernel radius). None: 0.02 with density_mode "continuity", 0.04 with
+            "summation" (whose liquid does not settle below ~0.03).
         density_mode: how each particle's density is found. "continuity" ("wcsph" only; the
             default with it): integrated from the velocity divergence with delta-SPH density
             diffusion (``layout_wcsph.py``), so the surface keeps rest density and the liquid
@@ -178,6 +187,7 @@ class PBFFluid:
         scheme: str = "pbf",
         sound_speed: float = 5.0,
         artificial_viscosity: float | None = None,
+        viscosity: float = WATER_VISCOSITY,
         density_mode: str | None = None,
         density_diffusion: float | None = None,
         max_substep_dt: float = 1.0 / 300.0,
@@ -226,6 +236,12 @@ class PBFFluid:
                              f"density_mode={density_mode!r}")
         if not (math.isfinite(density_diffusion) and density_diffusion >= 0):
             raise ValueError(f"density_diffusion must be finite and >= 0, got {density_diffusion}")
+        if not (math.isfinite(viscosity) and viscosity >= 0):
+            raise ValueError(f"viscosity must be a finite kinematic viscosity >= 0 (m^2/s), "
+                             f"got {viscosity}")
+        if scheme == "pbf" and viscosity != WATER_VISCOSITY:
+            raise ValueError(f'viscosity is modelled by scheme="wcsph"; with "pbf" the valid '
+                             f"value is water's {WATER_VISCOSITY} m^2/s, got {viscosity}")
         if not (sound_speed > 0 and artificial_viscosity >= 0):
             raise ValueError("sound_speed must be > 0 (m/s) and artificial_viscosity >= 0")
         if solver_iterations < 1 or max_substeps < 1 or max_substep_dt <= 0:
@@ -255,9 +271,11 @@ class PBFFluid:
         self.num_envs = E
         self.cavities = cavities
         self.spacing = s
-        # WCSPH is explicit: its substep obeys the acoustic CFL condition dt <= 0.4 h / c.
+        # WCSPH is explicit: its substep obeys the acoustic CFL condition dt <= 0.4 h / c and
+        # the viscous one dt <= 0.125 (h / 2)^2 / nu (Morris et al. 1997, smoothing length h / 2).
         self.max_substep_dt = float(max_substep_dt) if scheme == "pbf" else min(
-            float(max_substep_dt), 0.4 * smoothing_ratio * s / sound_speed)
+            float(max_substep_dt), 0.4 * smoothing_ratio * s / sound_speed,
+            0.125 * (0.5 * smoothing_ratio * s) ** 2 / max(viscosity, 1e-300))
         self.max_substeps = int(max_substeps)
         self.fill_height = _per_env(fill_height, E, "fill_height")
         self._check_fill(self.fill_height, range(E))
@@ -282,7 +300,8 @@ class PBFFluid:
             num_envs=E, particles_per_env=self.P, spacing=s, smoothing_ratio=smoothing_ratio,
             solver_iterations=solver_iterations, max_substeps=max_substeps,
             scheme=scheme, sound_speed=sound_speed, artificial_viscosity=artificial_viscosity,
-            density_mode=density_mode, density_diffusion=density_diffusion,
+            viscosity=viscosity if scheme == "wcsph" else 0.0, density_mode=density_mode,
+            density_diffusion=density_diffusion,
             pair_loops=pair_loops, is_cpu=self.arch == ti.cpu, rest_density=self.rest_density,
             relaxation=relaxation, scorr_k=scorr_k, scorr_dq=scorr_dq,
             xsph_viscosity=xsph_viscosity, vorticity_epsilon=vorticity_epsilon,

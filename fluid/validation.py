@@ -7,6 +7,14 @@ An upright cylinder of inner radius R filled to depth d:
   cosine) and stops it; a damped cosine fitted to the liquid's centre of mass relative to the
   cup gives the frequency and the damping ratio zeta.  Water in a cup this size has zeta of
   about 0.01.
+* **viscous damping of that mode** (``viscous_damping_ratio``): the potential-flow mode's
+  bulk dissipation 2 mu integral e_ij e_ij dV over twice its kinetic energy, with free-slip
+  walls (no boundary layer), as the laminar viscosity term sees them.  In deep water it is
+  Lamb's amplitude decay rate 2 nu k^2; the side wall's curvature takes 6% off that here.
+* **viscous decay of a swirl** (``swirl_decay``): v_theta = Omega r cos(pi z / d) meets a
+  free-slip floor and side wall and a stress-free surface, so it is an exact mode of the
+  viscous equations (to first order in Omega) that decays at nu (pi / d)^2; its dissipation
+  fills the depth instead of the kernel-deep surface layer the slosh mode's lies in.
 * **steady-acceleration surface** (``steady_tilt``): under a constant horizontal acceleration
   a the free surface tilts by atan(a / g).  The slope is that of volume-based column heights
   (particles per slab over the slab's chord), averaged over a steady window.
@@ -55,6 +63,84 @@ def first_mode_hz(radius: float, depth: float) -> float:
     """Linear theory's first antisymmetric slosh frequency (Hz) of an upright cylinder."""
     k = 1.8412 / radius
     return math.sqrt(GRAVITY * k * math.tanh(k * depth)) / (2 * math.pi)
+
+
+def viscous_damping_ratio(radius: float, depth: float, viscosity: float) -> float:
+    """Damping ratio that a kinematic ``viscosity`` (m^2/s) adds to the first slosh mode of
+    an upright cylinder with free-slip walls: gamma / w, gamma = <D> / (2 E).
+
+    The mode phi = J1(k r) cos(theta) cosh(k (z + d)) is a potential flow, so its
+    dissipation 2 mu integral e_ij e_ij dV equals mu times the surface integral of
+    d|u|^2/dn: over the free surface, and negative over the side wall r = R (where
+    J1'(k R) = 0); the bottom gives nothing.  Its energy is twice the kinetic energy, the
+    free-surface integral of phi d(phi)/dz / 2."""
+    from scipy.integrate import quad
+    from scipy.special import j1, jvp
+
+    k = 1.8412 / radius
+    omega = 2.0 * math.pi * first_mode_hz(radius, depth)
+    cosh_d, sinh_d = math.cosh(k * depth), math.sinh(k * depth)
+
+    def surface_term(r: float) -> float:  # theta integrals of cos^2 and sin^2 are both pi
+        bessel, slope = float(j1(k * r)), float(jvp(1, k * r))
+        hoop = (bessel / r) ** 2 if r > 0 else (0.5 * k) ** 2
+        return 2 * k * cosh_d * sinh_d * math.pi * (k**2 * (slope**2 + bessel**2) + hoop) * r
+
+    free_surface = quad(surface_term, 0.0, radius)[0]
+    side = -2.0 * float(j1(k * radius)) ** 2 / radius**2 * math.pi * quad(
+        lambda z: math.cosh(k * (z + depth)) ** 2, -depth, 0.0)[0]
+    kinetic = 0.5 * quad(lambda r: float(j1(k * r)) ** 2 * math.pi * cosh_d * k * sinh_d * r,
+                         0.0, radius)[0]
+    # Peak dissipation / (4 x peak kinetic energy) = <D> / (2 E) for a standing wave.
+    return viscosity * (free_surface + side) / (4.0 * kinetic) / omega
+
+
+def swirl_decay(sim: PBFFluid, radius: float, swirl: float = 2.0, seconds: float = 0.4,
+                dt: float = 0.005) -> float:
+    """Decay rate (1/s) of the swirl v_theta = ``swirl`` r cos(pi z / d) (z above the floor,
+    d the liquid's depth) started in env 0's settled liquid (cup at the origin, upright): the
+    slope of log A(t), A the velocities' projection on the mode, while A is over a tenth of
+    its start.  Viscous theory:
+    nu (pi / d)^2 (``viscous_swirl_rate``).  The solver's state is restored afterwards."""
+    saved = sim.state_dict()
+    active = saved["active"][0]
+    x = saved["positions"][0].astype(np.float64)
+    floor = float(np.nanmin(x[active, 2])) - 0.5 * sim.spacing  # centres keep s/2 off it
+    k = math.pi / depth(sim, radius)
+
+    def mode_amplitude(positions: NDArray, velocities: NDArray) -> float:
+        p, v = positions[active].astype(np.float64), velocities[active].astype(np.float64)
+        shape = np.cos(k * (p[:, 2] - floor))
+        v_theta = p[:, 0] * v[:, 1] - p[:, 1] * v[:, 0]  # r v_theta
+        r2 = p[:, 0] ** 2 + p[:, 1] ** 2
+        return float(np.sum(v_theta * shape) / np.sum(r2 * shape**2))
+
+    state = {key: value.copy() for key, value in saved.items()}
+    shape = np.cos(k * (x[:, 2] - floor))[:, None]
+    state["velocities"][0] = (swirl * shape * np.stack(
+        [-x[:, 1], x[:, 0], np.zeros(len(x))], axis=1)).astype(np.float32)
+    sim.load_state_dict(state)
+    rest = _pose()
+    times, amplitudes = [], []
+    for step in range(int(round(seconds / dt)) + 1):
+        if step:
+            sim.step(rest, dt)
+        current = sim.state_dict()
+        times.append(step * dt)
+        amplitudes.append(mode_amplitude(current["positions"][0], current["velocities"][0]))
+    sim.load_state_dict(saved)
+    amplitudes = np.asarray(amplitudes)
+    # Fit while the swirl stands out of the liquid's jitter: down to a tenth of its start.
+    kept = np.cumprod(amplitudes > 0.1 * amplitudes[0]).astype(bool)
+    if kept.sum() < 4:
+        raise RuntimeError(f"the swirl fell under a tenth of its start within "
+                           f"{kept.sum() * dt:.3f} s: use a shorter dt or a stronger swirl")
+    return float(-np.polyfit(np.asarray(times)[kept], np.log(amplitudes[kept]), 1)[0])
+
+
+def viscous_swirl_rate(viscosity: float, liquid_depth: float) -> float:
+    """Viscous theory's decay rate (1/s) of ``swirl_decay``'s mode: nu (pi / d)^2."""
+    return viscosity * (math.pi / liquid_depth) ** 2
 
 
 def surface_tilt_deg(acceleration: float) -> float:

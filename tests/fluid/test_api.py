@@ -26,6 +26,11 @@ def test_invalid_arguments(cup_sim: fluid.PBFFluid) -> None:
         fluid.CupCavity.from_profile([0.03, 0.03], [0.0, 0.0])
     with pytest.raises(ValueError):
         fluid.CupCavity.cylinder(-1.0, 0.1)
+    with pytest.raises(ValueError, match="kinematic viscosity >= 0"):
+        fluid.PBFFluid(cav, fill_height=0.05, particle_spacing=SPACING, scheme="wcsph",
+                       viscosity=-1e-6)
+    with pytest.raises(ValueError, match="with \"pbf\" the valid value is water's 1e-06"):
+        fluid.PBFFluid(cav, fill_height=0.05, particle_spacing=SPACING, viscosity=1e-3)
     cup_sim.reset(pose())
     bad = pose()
     bad[0, 2] = np.nan

@@ -133,3 +133,50 @@ def test_integrated_density_starts_hydrostatic_and_resumes_exactly(wcsph) -> Non
         wcsph.step(pose, DT)
     np.testing.assert_array_equal(wcsph.positions(), reference[0])
     np.testing.assert_array_equal(wcsph.state_dict()["density"], reference[1])
+
+
+@pytest.fixture(scope="module")
+def viscous_wcsph(wcsph) -> fluid.PBFFluid:
+    """The ``wcsph`` fixture's solver with an oil's viscosity, 1e-3 m^2/s."""
+    big = _cavity(*CUPS[-1])
+    return fluid.PBFFluid(big, num_envs=1, fill_height=CUPS[-1][1], particle_spacing=SPACING,
+                          cavity_offset=0.004, scheme="wcsph", particle_capacity=wcsph.P,
+                          profile_capacity=64, viscosity=1.0e-3)
+
+
+def test_laminar_viscosity_is_the_laplacian_in_the_bulk(wcsph, viscous_wcsph) -> None:
+    """The laminar term accelerates the liquid by nu laplacian(v): on the sheared swirl
+    v = r cos(pi z / d) e_theta, -nu (pi / d)^2 v, in the bulk (two kernel radii from every
+    boundary). One substep from the same state in two solvers that differ only in nu isolates
+    it. Near a boundary the kernel is cut off and the term is not consistent (it drags even a
+    rigid rotation; ``docs/liquid.md``)."""
+    radius, fill = CUPS[1]
+    dt = 2.0e-4  # one substep
+    pose = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
+    # A settled liquid: the seeding's rings are not symmetric about each particle, and on them
+    # the term's first-order error swamps the Laplacian.
+    _settle(wcsph, radius, fill, seconds=0.5)
+    state = wcsph.state_dict()
+    x = state["positions"][0].astype(np.float64)
+    active = state["active"][0]
+    floor = float(x[active, 2].min()) - 0.5 * SPACING
+    k = math.pi / fill
+    swirl = np.cos(k * (x[:, 2] - floor))[:, None] * np.stack(
+        [-x[:, 1], x[:, 0], np.zeros(len(x))], axis=1)
+    state["velocities"][0] = swirl.astype(np.float32)
+    updated = []
+    for sim in (wcsph, viscous_wcsph):
+        sim.set_cavities(_cavity(radius, fill), 0.004)
+        sim.reset(pose, fill_height=fill)
+        sim.load_state_dict(state)
+        sim.step(pose, dt)
+        assert sim.last_num_substeps == 1
+        updated.append(sim.state_dict()["velocities"][0].astype(np.float64))
+    acceleration = (updated[1] - updated[0]) / dt
+    expected = -(1.0e-3 - fluid.WATER_VISCOSITY) * k**2 * swirl
+    h = wcsph.h
+    r, z = np.hypot(x[:, 0], x[:, 1]), x[:, 2] - floor
+    bulk = active & (r < radius - 2 * h) & (z > 2 * h) & (z < fill - 2 * h)
+    assert bulk.sum() > 100
+    ratio = np.sum((acceleration * swirl)[bulk]) / np.sum((expected * swirl)[bulk])
+    assert 0.8 < ratio < 1.05, ratio

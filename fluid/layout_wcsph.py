@@ -33,6 +33,9 @@ from .neighbours import NeighbourGrid
 from .params import GRAVITY, SolverParams
 from .particles import IN_CUP, SPILLED, ParticleFields
 
+# Range of the integrated density rho / rho_0 (``density_rate_pass``).
+DENSITY_BOUNDS = (0.5, 2.0)
+
 
 @ti.data_oriented
 class WcsphPairLoops(HalfPairLoops):
@@ -213,7 +216,15 @@ class WcsphPairLoops(HalfPairLoops):
                 i = grid.row_particle[k]
                 st = pt.state[i]
                 if st == IN_CUP or st == SPILLED:
-                    pt.density[i] += dt * pt.density_rate[i]
+                    # The explicit diffusion is stable while each particle's couplings sum
+                    # under ~1 / (dt delta h c); particles packed far closer than a spacing
+                    # (liquid pooled in a cup lying on its side) exceed that and the density
+                    # grows without bound. The bounds are far outside any liquid state
+                    # (compression at rest: g d / c^2, a few percent) and turn such a cluster
+                    # into a strong repulsion instead.
+                    pt.density[i] = ti.min(ti.max(pt.density[i] + dt * pt.density_rate[i],
+                                                  ti.static(DENSITY_BOUNDS[0])),
+                                           ti.static(DENSITY_BOUNDS[1]))
 
     @ti.func
     def force_pass(self, s: ti.i32, dt: ti.f32):

@@ -136,6 +136,10 @@ class CupLiquid:
         it puts a jolt into the reference at a release that the liquid never saw.
         """
         wrench = self.sim.cup_wrench()  # force, and torque about the cup frame's origin
+        if not np.all(np.isfinite(wrench)):
+            # Fed to PhysX it would turn the cup's pose to NaN a step later, far from the cause.
+            raise FloatingPointError(f"the liquid's force on the cup is not finite (envs "
+                                     f"{np.flatnonzero(~np.isfinite(wrench).all(1)).tolist()})")
         # The rigid body keeps the mass it was built with, spilled or not; subtract exactly what
         # PhysX applies for it.
         rigid_force = -self.rigid_liquid_mass * (self.rigid_acceleration(dt) - GRAVITY)

@@ -180,3 +180,30 @@ def test_laminar_viscosity_is_the_laplacian_in_the_bulk(wcsph, viscous_wcsph) ->
     assert bulk.sum() > 100
     ratio = np.sum((acceleration * swirl)[bulk]) / np.sum((expected * swirl)[bulk])
     assert 0.8 < ratio < 1.05, ratio
+
+
+def test_the_integrated_density_is_held_within_its_bounds(wcsph) -> None:
+    """Particles packed far closer than a spacing (liquid pooled against the wall of a cup
+    lying on its side, in_domain config 30 under a learned policy) once made the explicit
+    density diffusion grow the density to 1e34 and the cup's force NaN. The integrated
+    density is clamped to bounds no liquid state reaches: a particle pushed out of them comes
+    back inside at the next substep, and the liquid stays finite."""
+    lowest, highest = 0.5, 2.0  # rho / rho_0, fluid.layout_wcsph.DENSITY_BOUNDS
+    radius, fill = CUPS[1]
+    _settle(wcsph, radius, fill, seconds=0.3)
+    state = wcsph.state_dict()
+    active = np.flatnonzero(state["active"][0])
+    assert lowest < state["density"][0][active].min()
+    assert state["density"][0][active].max() < 1.1 < highest
+    state["density"][0][active[:20]] = 50.0
+    state["density"][0][active[20:40]] = -50.0
+    wcsph.load_state_dict(state)
+    pose = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
+    wcsph.step(pose, 1.0e-4)  # one substep
+    density = wcsph.state_dict()["density"][0][active]
+    assert lowest <= density.min() and density.max() <= highest
+    for _ in range(20):
+        wcsph.step(pose, DT)
+    after = wcsph.state_dict()
+    assert np.all(np.isfinite(after["positions"][0][active]))
+    assert np.all(np.isfinite(wcsph.cup_wrench()))

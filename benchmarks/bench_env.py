@@ -7,7 +7,13 @@ meshes (``robot_visuals="original"``) beside the default render-light ones, the 
 reset (which rebuilds the scene, robot included), and the asset build time per cup family
 (cold cache vs. warm cache). Ends with one JSON line.
 
+Random actions mostly leave the cup where it stands, so its liquid sleeps
+(``fluid_sleep_after``). ``--carry`` also times the planner expert's episode (in_domain
+config 0) per liquid scheme, and reports the rate over the control steps in which the liquid
+was integrated: what a policy pays while it carries the cup.
+
     python benchmarks/bench_env.py --steps 200
+    python benchmarks/bench_env.py --obs-modes rgbd --liquid-schemes pbf wcsph --carry
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import tyro
 
 import fmb_tasks  # noqa: F401
 from fmb_tasks.assets.cups import CUP_FAMILIES, build_cup_asset, sample_cup_params
+from fmb_tasks.env_ids import MAX_EPISODE_STEPS
 
 
 @dataclass
@@ -36,6 +43,8 @@ class Args:
     """Also time the camera modes with the original robot meshes."""
     liquid_schemes: list[str] = field(default_factory=lambda: ["pbf"])
     """Liquid solvers to time (fluid.SCHEMES), each beside the others in the same run."""
+    carry: bool = False
+    """Also time the expert's episode, over the steps in which the liquid is awake."""
 
 
 def env_steps_per_second(obs_mode: str, steps: int, liquid: bool,
@@ -60,6 +69,32 @@ def env_steps_per_second(obs_mode: str, steps: int, liquid: bool,
     elapsed = time.perf_counter() - start
     env.close()
     return steps / elapsed, reset_s
+
+
+def carry_steps_per_second(obs_mode: str, liquid_scheme: str) -> tuple[float, int]:
+    """(control steps/s over the steps in which the liquid was integrated, their count) of the
+    planner expert's episode on in_domain config 0, one CPU env, after one untimed episode."""
+    from policies.expert import ExpertPolicy
+
+    policy = ExpertPolicy()
+    env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode=obs_mode,
+                   control_mode=policy.control_mode, liquid_scheme=liquid_scheme)
+    # Two episodes, the second timed: the first compiles the liquid's kernels.
+    for _ in range(2):
+        obs, _ = env.reset(seed=0, options={"config_index": 0})
+        policy.reset(env)
+        liquid = env.unwrapped.liquid
+        awake_seconds, awake_steps = 0.0, 0
+        for step in range(MAX_EPISODE_STEPS):
+            action = policy.act(obs, step)
+            start = time.perf_counter()
+            obs, *_ = env.step(action)
+            elapsed = time.perf_counter() - start
+            if liquid.sim.last_num_substeps > 0:
+                awake_seconds += elapsed
+                awake_steps += 1
+    env.close()
+    return awake_steps / max(awake_seconds, 1e-9), awake_steps
 
 
 def asset_build_seconds(per_family: int) -> dict[str, dict[str, float]]:
@@ -97,11 +132,22 @@ def main(args: Args) -> None:
     print("| obs mode | control steps/s | ratio to the first row | reset s |\n|---|---|---|---|")
     for name, (rate, reset_s) in results.items():
         print(f"| {name} | {rate:.1f} | {rate / base:.3f} | {reset_s:.2f} |")
+    carried = {}
+    if args.carry:
+        print("\n| carried cup, liquid awake | control steps/s | ratio to the first row | steps |"
+              "\n|---|---|---|---|")
+        for mode in args.obs_modes:
+            for scheme in args.liquid_schemes:
+                carried[f"{mode}+liquid ({scheme})"] = carry_steps_per_second(mode, scheme)
+        first_rate = next(iter(carried.values()))[0]
+        for name, (rate, count) in carried.items():
+            print(f"| {name} | {rate:.1f} | {rate / first_rate:.3f} | {count} |")
     builds = asset_build_seconds(args.cups_per_family)
     print("\n| cup family | build (cold cache) ms | load (warm cache) ms |\n|---|---|---|")
     for family, t in builds.items():
         print(f"| {family} | {1e3 * t['cold_s']:.0f} | {1e3 * t['cached_s']:.1f} |")
     print(json.dumps({"env_steps_per_s": rates,
+                      "carried_steps_per_s": {name: rate for name, (rate, _) in carried.items()},
                       "reset_s": {name: r for name, (_, r) in results.items()},
                       "asset_build": builds}))
 

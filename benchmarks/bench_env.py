@@ -94,7 +94,7 @@ def carry_steps_per_second(obs_mode: str, liquid_scheme: str) -> tuple[float, in
                 awake_seconds += elapsed
                 awake_steps += 1
     env.close()
-    return awake_steps / max(awake_seconds, 1e-9), awake_steps
+    return (awake_steps / awake_seconds if awake_steps else 0.0), awake_steps
 
 
 def asset_build_seconds(per_family: int) -> dict[str, dict[str, float]]:
@@ -141,7 +141,8 @@ def main(args: Args) -> None:
                 carried[f"{mode}+liquid ({scheme})"] = carry_steps_per_second(mode, scheme)
         first_rate = next(iter(carried.values()))[0]
         for name, (rate, count) in carried.items():
-            print(f"| {name} | {rate:.1f} | {rate / first_rate:.3f} | {count} |")
+            ratio = f"{rate / first_rate:.3f}" if first_rate > 0 else "n/a"
+            print(f"| {name} | {rate:.1f} | {ratio} | {count} |")
     builds = asset_build_seconds(args.cups_per_family)
     print("\n| cup family | build (cold cache) ms | load (warm cache) ms |\n|---|---|---|")
     for family, t in builds.items():

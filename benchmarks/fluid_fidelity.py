@@ -61,7 +61,12 @@ def main(args: Args) -> None:
         decay = validation.free_decay(sim, args.radius, args.amplitude, args.decay_seconds, DT)
         tilt = (validation.steady_tilt(sim, args.radius, args.acceleration, DT)[0]
                 if args.tilt else math.nan)
-        swirl = validation.swirl_decay(sim, args.radius) if args.swirl else math.nan
+        swirl = math.nan
+        if args.swirl:
+            try:
+                swirl = validation.swirl_decay(sim, args.radius)
+            except RuntimeError as error:  # gone within a few steps: printed as nan
+                print(f"{name}: swirl not measured: {error}", flush=True)
         viscosity = options.get("viscosity", fluid.WATER_VISCOSITY)
         rows.append((name, decay, tilt, swirl, viscosity))
         print(f"{name}: {decay} tilt {tilt:.2f} deg swirl {swirl:.3f} 1/s", flush=True)

@@ -153,7 +153,10 @@ class PBFFluid:
             rest-lattice lambda scale (see module docs); dq is a fraction of h.
         capacity_fill_height: fill height used to size the per-env particle capacity P
             (defaults to ``fill_height``); reset() with a higher fill needs this.
-        max_substeps: upper bound on substeps per :meth:`step`.
+        max_substeps: upper bound on substeps per :meth:`step`. The substep caps above
+            (``max_substep_dt``, and for "wcsph" the acoustic and viscous limits) hold only
+            for steps up to max_substeps times the capped substep; a longer step is split
+            into max_substeps substeps whatever their length.
         rest_speed, rest_substeps: spilled particles slower than ``rest_speed`` (m/s) for
             ``rest_substeps`` consecutive substeps are frozen.
         max_boxes: capacity of obstacle boxes per env.

@@ -179,8 +179,19 @@ def test_rigid_reference_follows_the_poses_the_liquid_was_stepped_with(liquid_en
     assert residual < 0.1 * np.linalg.norm(references[0]), (np.mean(forces, axis=0), references[0])
     # A loaded state has no pose history: no acceleration until two new poses arrive.
     liquid.load_state_dict(liquid.state_dict())
+    for _ in range(2):
+        liquid.step(pose, dt)
+        assert np.all(liquid.rigid_acceleration(dt) == 0.0)
     liquid.step(pose, dt)
-    assert np.all(liquid.rigid_acceleration(dt) == 0.0)
+    assert np.all(np.isfinite(liquid.rigid_acceleration(dt)))
+    # A liquid force that is not finite is refused before it reaches PhysX.
+    real = liquid.sim.cup_wrench
+    liquid.sim.cup_wrench = lambda: np.full((1, 6), np.nan)
+    try:
+        with pytest.raises(FloatingPointError, match=r"not finite \(envs \[0\]\)"):
+            liquid.sloshing_wrench(pose, pose[:, :3], dt)
+    finally:
+        liquid.sim.cup_wrench = real
 
 
 def test_sloshing_torque_of_a_tilted_cup_at_rest_tips_it_further(liquid_env):

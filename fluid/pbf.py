@@ -57,6 +57,7 @@ DEFAULT_ARTIFICIAL_VISCOSITY = {"continuity": 0.02, "summation": 0.04}
 # XSPH per substep: PBF needs it against its projection jitter; WCSPH's artificial viscosity
 # does that job, and XSPH at its ~4x more substeps would double the slosh damping.
 DEFAULT_XSPH = {"pbf": 0.01, "wcsph": 0.0}
+DEFAULT_DENSITY_DIFFUSION = 0.1  # delta of "continuity", times the kernel radius
 WATER_VISCOSITY = 1.0e-6  # m^2/s, kinematic, water at 20 C
 
 
@@ -122,8 +123,10 @@ class PBFFluid:
             a_i = 2 nu sum_j (m_j / rho_j) (x_ij . grad W_ij) / (|x_ij|^2 + eta^2) v_ij, with a
             free-slip wall, and caps its substep at 0.125 (h / 2)^2 / nu. At the default
             spacing water's nu is far below the numerical dissipation (``artificial_viscosity``
-            adds about 1e-4 m^2/s); oils and syrups (1e-4 to 1e-2) are resolved. "pbf" has no
-            physical viscosity (its XSPH is numerical) and takes water's value only.
+            adds about 1e-4 m^2/s). The term is consistent in the bulk only: within a kernel
+            radius of a wall or the surface the cut kernel misstates it, so more viscous
+            liquids are not yet quantitative (``docs/liquid.md``). "pbf" has no physical
+            viscosity (its XSPH is numerical) and takes water's value only.
         artificial_viscosity: Monaghan's alpha of the "wcsph" scheme: a numerical stabiliser,
             not the liquid's viscosity (the kinematic viscosity it adds is about alpha c h / 10,
             h the kernel radius). None: 0.02 with density_mode "continuity", 0.04 with
@@ -233,7 +236,7 @@ class PBFFluid:
         if artificial_viscosity is None:
             artificial_viscosity = DEFAULT_ARTIFICIAL_VISCOSITY[density_mode]
         if density_diffusion is None:
-            density_diffusion = 0.1
+            density_diffusion = DEFAULT_DENSITY_DIFFUSION
         elif density_mode != "continuity":
             raise ValueError('density_diffusion is a setting of density_mode="continuity"; got '
                              f"density_mode={density_mode!r}")
@@ -278,7 +281,7 @@ class PBFFluid:
         # the viscous one dt <= 0.125 (h / 2)^2 / nu (Morris et al. 1997, smoothing length h / 2).
         self.max_substep_dt = float(max_substep_dt) if scheme == "pbf" else min(
             float(max_substep_dt), 0.4 * smoothing_ratio * s / sound_speed,
-            0.125 * (0.5 * smoothing_ratio * s) ** 2 / max(viscosity, 1e-300))
+            0.125 * (0.5 * smoothing_ratio * s) ** 2 / viscosity if viscosity > 0 else math.inf)
         self.max_substeps = int(max_substeps)
         self.fill_height = _per_env(fill_height, E, "fill_height")
         self._check_fill(self.fill_height, range(E))

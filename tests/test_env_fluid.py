@@ -177,13 +177,15 @@ def test_rigid_reference_follows_the_poses_the_liquid_was_stepped_with(liquid_en
             references.append(-liquid.rigid_liquid_mass[0] * (accel - GRAVITY))
     residual = np.linalg.norm(np.mean(forces, axis=0) - np.mean(references, axis=0))
     assert residual < 0.1 * np.linalg.norm(references[0]), (np.mean(forces, axis=0), references[0])
-    # A loaded state has no pose history: no acceleration until two new poses arrive.
+    # A loaded state has no pose history: no acceleration until two new poses arrive, then
+    # the push is seen again.
     liquid.load_state_dict(liquid.state_dict())
-    for _ in range(2):
+    for step in range(41, 44):
+        pose = start.copy()
+        pose[0, :3] += 0.5 * accel * (step * dt) ** 2
         liquid.step(pose, dt)
-        assert np.all(liquid.rigid_acceleration(dt) == 0.0)
-    liquid.step(pose, dt)
-    assert np.all(np.isfinite(liquid.rigid_acceleration(dt)))
+        np.testing.assert_allclose(liquid.rigid_acceleration(dt)[0],
+                                   accel if step == 43 else 0.0, atol=1e-6)
     # A liquid force that is not finite is refused before it reaches PhysX.
     real = liquid.sim.cup_wrench
     liquid.sim.cup_wrench = lambda: np.full((1, 6), np.nan)

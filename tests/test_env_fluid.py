@@ -11,7 +11,7 @@ from transforms3d.euler import euler2quat
 
 import fluid
 import fmb_tasks  # noqa: F401
-from fmb_tasks.envs.liquid import GRAVITY
+from fmb_tasks.envs.liquid import GRAVITY, CupLiquid
 from fmb_tasks.splits import episode_config
 
 
@@ -153,6 +153,28 @@ def test_sloshing_force_is_small_at_rest_and_appears_when_the_cup_is_jolted(liqu
     base.cup.set_linear_velocity(torch.tensor([[0.6, 0.0, 0.0]]))
     _hold(liquid_env, 1)
     assert np.linalg.norm(base.liquid._slosh[0]) > 0.1 * weight
+    # The filtered force is part of the env's state: a reload applies the same force.
+    state = base.get_state_dict()
+    jolted = base.liquid._slosh.copy()
+    _hold(liquid_env, 5)
+    assert not np.allclose(base.liquid._slosh, jolted)
+    base.set_state_dict(state)
+    np.testing.assert_allclose(base.liquid._slosh, jolted)
+
+
+def test_no_sloshing_force_before_the_liquid_has_been_stepped(liquid_env):
+    """Right after a reset the solver reports no force yet; taking that zero for the liquid's
+    force would leave the rigid weight alone and push the cup up by a quarter of it."""
+    base = liquid_env.unwrapped
+    liquid_env.reset(seed=0, options={"config_index": 1})
+    liquid = base.liquid
+    pose = base.cup.pose.raw_pose.numpy().astype(np.float64)
+    liquid.reset(pose, [0], np.array([base.scene_builder.fill_heights[0]]))
+    force, torque = liquid.sloshing_wrench(pose, pose[:, :3], 0.01)
+    assert not force.any() and not torque.any(), (force, torque)
+    liquid.step(pose, 0.01)
+    force, _ = liquid.sloshing_wrench(pose, pose[:, :3], 0.01)
+    assert force.any()
 
 
 def test_rigid_reference_follows_the_poses_the_liquid_was_stepped_with(liquid_env):
@@ -177,9 +199,16 @@ def test_rigid_reference_follows_the_poses_the_liquid_was_stepped_with(liquid_en
             references.append(-liquid.rigid_liquid_mass[0] * (accel - GRAVITY))
     residual = np.linalg.norm(np.mean(forces, axis=0) - np.mean(references, axis=0))
     assert residual < 0.1 * np.linalg.norm(references[0]), (np.mean(forces, axis=0), references[0])
-    # A loaded state has no pose history: no acceleration until two new poses arrive, then
-    # the push is seen again.
-    liquid.load_state_dict(liquid.state_dict())
+    # A loaded state carries the pose history: the push is seen at once. One saved without
+    # it (older trajectory files) gives no acceleration until two new poses arrive.
+    saved = liquid.state_dict()
+    liquid.load_state_dict(saved)
+    pose = start.copy()
+    pose[0, :3] += 0.5 * accel * (41 * dt) ** 2
+    liquid.step(pose, dt)
+    np.testing.assert_allclose(liquid.rigid_acceleration(dt)[0], accel, atol=1e-6)
+    liquid.load_state_dict({k: v for k, v in saved.items()
+                            if k not in CupLiquid.COUPLING_STATE_KEYS})
     for step in range(41, 44):
         pose = start.copy()
         pose[0, :3] += 0.5 * accel * (step * dt) ** 2

@@ -572,7 +572,9 @@ class CupTransportEnv(BaseEnv):
         for key, template in self.liquid.state_dict().items():
             template = np.asarray(template)
             if key not in saved:
-                merged[key] = template
+                if key not in CupLiquid.COUPLING_STATE_KEYS:
+                    # This env's own coupling state would not match the loaded poses.
+                    merged[key] = template
                 continue
             value = np.asarray(torch.as_tensor(saved[key]).cpu())
             if template.shape[0] != self.num_envs:  # solver-wide scalar, repeated per env

@@ -56,6 +56,10 @@ def _capacities(spacing: float) -> tuple[int, int]:
 class CupLiquid:
     """The liquid of every sub-scene, stepped at each physics step from the cup poses."""
 
+    #: State of the coupling beside the solver's, per env: the rigid reference's pose history
+    #: (3 steps x xyz, oldest first) and the low-pass filtered sloshing force and torque.
+    COUPLING_STATE_KEYS = ("rigid_com_history", "slosh_wrench")
+
     def __init__(self, num_envs: int, particle_spacing: float, device: str,
                  sleep_after: float | None = None, scheme: str = "pbf") -> None:
         particles, points = _capacities(particle_spacing)
@@ -72,6 +76,8 @@ class CupLiquid:
         # The rigid cylinder's centre (world) at the last three steps' poses, newest last: the
         # rigid reference is differentiated from the poses the liquid was stepped with.
         self._rigid_com_history = np.zeros((3, num_envs, 3))
+        # False from a reset until the liquid has been stepped: its force is not computed yet.
+        self._liquid_force_known = np.zeros(num_envs, bool)
 
     def load(self, assets: list[CupAsset], platform_boxes: np.ndarray,
              rigid_liquid_masses: list[float], rigid_fill_heights: list[float]) -> None:
@@ -95,6 +101,7 @@ class CupLiquid:
         self._slosh_torque[env_idx] = 0.0
         self._rigid_com_history[:, env_idx] = self._rigid_com(
             np.asarray(cup_poses, np.float64), env_idx)[None]
+        self._liquid_force_known[env_idx] = False
         self.sim.reset(cup_poses, env_idx=None if full else env_idx, fill_height=fills)
 
     def step(self, cup_poses: np.ndarray, dt: float) -> None:
@@ -102,6 +109,7 @@ class CupLiquid:
         history = np.roll(self._rigid_com_history, -1, axis=0)
         history[-1] = self._rigid_com(np.asarray(cup_poses, np.float64))
         self._rigid_com_history = history
+        self._liquid_force_known[:] = True
 
     def _rigid_com(self, cup_poses: np.ndarray, env_idx: list[int] | None = None) -> np.ndarray:
         """World position (E, 3) of the rigid liquid cylinder's centre at ``cup_poses``."""
@@ -128,7 +136,9 @@ class CupLiquid:
         (l - c) x F_rigid. In a tilted cup at rest this is (l_liquid - l) x m g: the liquid's
         centre moving downhill tips the cup further. The rigid cylinder's own rotational
         inertia (I alpha + w x I w, ~1e-3 N m at these sizes) is left in the rigid model.
-        Both are low-pass filtered with SLOSH_FILTER_TAU.
+        Both are low-pass filtered with SLOSH_FILTER_TAU. Between a reset and the liquid's
+        first step its force is not known yet (the solver reports zero), so nothing is added:
+        zero minus the rigid weight would push the cup up by a quarter of the liquid's weight.
 
         The acceleration a is that of l along the poses the liquid was stepped with, so the
         reference and the liquid's force answer the same motion. A grasped body's PhysX
@@ -148,6 +158,9 @@ class CupLiquid:
         rigid_com = self._rigid_com(cup_poses)
         raw_torque = (wrench[:, 3:] - np.cross(body_com - origin, wrench[:, :3])
                       - np.cross(rigid_com - body_com, rigid_force))
+        unknown = ~self._liquid_force_known
+        raw_force[unknown] = 0.0
+        raw_torque[unknown] = 0.0
         gain = dt / (SLOSH_FILTER_TAU + dt)
         self._slosh += gain * (raw_force - self._slosh)
         self._slosh_torque += gain * (raw_torque - self._slosh_torque)
@@ -160,8 +173,26 @@ class CupLiquid:
         return self.sim.positions()
 
     def state_dict(self) -> dict[str, np.ndarray]:
-        return self.sim.state_dict()
+        """The solver's state plus the coupling's (``COUPLING_STATE_KEYS``, (E, D) each), so a
+        loaded state applies the same sloshing force as the run that saved it."""
+        state = dict(self.sim.state_dict())
+        state["rigid_com_history"] = (self._rigid_com_history.transpose(1, 0, 2)
+                                      .reshape(self.num_envs, 9).copy())
+        state["slosh_wrench"] = np.concatenate([self._slosh, self._slosh_torque], axis=1)
+        return state
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        self.sim.load_state_dict(state)
-        self._rigid_com_history[:] = np.nan
+        """Load ``state_dict()``'s output. States saved without the coupling's keys (older
+        trajectory files) leave the filter as it is and give no rigid acceleration until two
+        steps have been seen."""
+        self.sim.load_state_dict({k: v for k, v in state.items()
+                                  if k not in self.COUPLING_STATE_KEYS})
+        if "rigid_com_history" in state:
+            history = np.asarray(state["rigid_com_history"], np.float64)
+            self._rigid_com_history = history.reshape(self.num_envs, 3, 3).transpose(1, 0, 2).copy()
+        else:
+            self._rigid_com_history[:] = np.nan
+        if "slosh_wrench" in state:
+            wrench = np.asarray(state["slosh_wrench"], np.float64).reshape(self.num_envs, 6)
+            self._slosh, self._slosh_torque = wrench[:, :3].copy(), wrench[:, 3:].copy()
+        self._liquid_force_known[:] = True

@@ -25,9 +25,10 @@ Geometry
 
 Solver (``PBFFluid``)
     * Liquid: rho = 1000 kg/m^3, particle mass = rho * spacing^3, kernel radius h = 2 * spacing
-      (``smoothing_ratio``), poly6 density / spiky gradient kernels normalised by the rest-lattice
-      sum, compression-only density constraint, ``solver_iterations`` = 3 Jacobi iterations,
-      relaxation epsilon = 0.05 x the rest-lattice sum |grad C|^2, tensile term
+      (``smoothing_ratio``; 2.4 with ``scheme="wcsph"``), poly6 density / spiky gradient
+      kernels normalised by the rest-lattice sum, compression-only density constraint,
+      ``solver_iterations`` = 3 Jacobi iterations, relaxation epsilon = 0.05 x the
+      rest-lattice sum |grad C|^2, tensile term
       s_corr = -k (W(r)/W(0.2 h))^4 / G0 with k = 0.1 (G0 = rest-lattice sum |grad C|^2, which
       makes k scale free; the raw-SI k = 0.1 of the paper would be meaningless at h = 1 cm), XSPH
       viscosity c = 0.01, vorticity confinement off by default (``vorticity_epsilon``).

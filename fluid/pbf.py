@@ -57,6 +57,11 @@ DEFAULT_ARTIFICIAL_VISCOSITY = {"continuity": 0.02, "summation": 0.04}
 # XSPH per substep: PBF needs it against its projection jitter; WCSPH's artificial viscosity
 # does that job, and XSPH at its ~4x more substeps would double the slosh damping.
 DEFAULT_XSPH = {"pbf": 0.01, "wcsph": 0.0}
+# Kernel radius h / spacing per scheme. WCSPH's slosh damping is the particle disorder's
+# shear dissipation, which a wider kernel smooths: 2.4 brings the first mode's damping ratio in
+# a 3.5 / 7 cm cylinder from 0.054 to 0.047 for 21% more time; 2.8 boils over
+# (``docs/liquid.md``). PBF's kernel stays at Macklin & Mueller's 2.
+DEFAULT_SMOOTHING_RATIO = {"pbf": 2.0, "wcsph": 2.4}
 DEFAULT_DENSITY_DIFFUSION = 0.1  # delta of "continuity", times the kernel radius
 WATER_VISCOSITY = 1.0e-6  # m^2/s, kinematic, water at 20 C
 
@@ -142,7 +147,8 @@ class PBFFluid:
             0.1). It multiplies the kernel radius h, twice the smoothing length that the
             delta-SPH papers multiply, so 0.1 here is their 0.2. Only with "continuity".
         max_substep_dt: cap on the substep (s); keeps gravity compression per substep small.
-        smoothing_ratio: kernel radius h / s.
+        smoothing_ratio: kernel radius h / s; None: 2 with scheme "pbf", 2.4 with "wcsph"
+            (``DEFAULT_SMOOTHING_RATIO``).
         xsph_viscosity: XSPH coefficient c (dimensionless, weights normalised to sum ~1);
             None: 0.01 with scheme "pbf", 0 with "wcsph" (``DEFAULT_XSPH``).
         vorticity_epsilon: vorticity confinement strength (m/s), 0 = off (default). Each
@@ -197,7 +203,7 @@ class PBFFluid:
         density_mode: str | None = None,
         density_diffusion: float | None = None,
         max_substep_dt: float = 1.0 / 300.0,
-        smoothing_ratio: float = 2.0,
+        smoothing_ratio: float | None = None,
         xsph_viscosity: float | None = None,
         vorticity_epsilon: float = 0.0,
         relaxation: float = 0.05,
@@ -225,6 +231,8 @@ class PBFFluid:
             raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
         if xsph_viscosity is None:
             xsph_viscosity = DEFAULT_XSPH[scheme]
+        if smoothing_ratio is None:
+            smoothing_ratio = DEFAULT_SMOOTHING_RATIO[scheme]
         if density_mode is None:
             # PBF projects positions onto the summed density.
             density_mode = "continuity" if scheme == "wcsph" else "summation"

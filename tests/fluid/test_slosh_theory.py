@@ -5,8 +5,9 @@ of w^2 = g k tanh(k d), steady-acceleration surface within 1 deg of atan(a / g),
 feeling -m a.  The default PBF scheme misses them at this resolution (mode 9-14% fast, surface
 1.9-3 deg short, zeta 0.16-0.22; ``docs/liquid.md``), so these tests are specific to the
 pressure-force scheme.  Its damping ratio falls with the cup's radius (the loss sits at the
-walls), so each cup has its own bound, under what the summed-density WCSPH gave (0.107, 0.064,
-0.062); water's is about 0.01 and the fidelity target 0.05.
+walls), so each cup has its own bound: the fidelity target 0.05 in the 3.5 and 4 cm cups, 0.07
+in the 2.5 cm one (water's is about 0.01). With the kernel radius of 2 spacings that PBF uses,
+the 2.5 and 3.5 cm cups fail them (0.078 and 0.055).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from fluid import validation
 SPACING = 0.005  # m, the env's default resolution
 DT = 0.005  # s, the env's physics step
 CUPS = [(0.025, 0.06), (0.035, 0.07), (0.04, 0.09)]  # (inner radius, fill) in m
-MAX_DAMPING = {0.025: 0.09, 0.035: 0.06, 0.04: 0.055}  # per inner radius (module docs)
+MAX_DAMPING = {0.025: 0.07, 0.035: 0.05, 0.04: 0.05}  # per inner radius (module docs)
 
 
 def _cavity(radius: float, fill: float) -> fluid.CupCavity:
@@ -150,7 +151,7 @@ def test_laminar_viscosity_is_the_laplacian_in_the_bulk(wcsph, viscous_wcsph) ->
     boundary). One substep from the same state in two solvers that differ only in nu isolates
     it. Near a boundary the kernel is cut off and the term is not consistent (it drags even a
     rigid rotation; ``docs/liquid.md``)."""
-    radius, fill = CUPS[1]
+    radius, fill = CUPS[-1]  # the widest bulk
     dt = 2.0e-4  # one substep
     pose = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
     # A settled liquid: the seeding's rings are not symmetric about each particle, and on them

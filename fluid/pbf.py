@@ -59,7 +59,7 @@ DEFAULT_ARTIFICIAL_VISCOSITY = {"continuity": 0.02, "summation": 0.04}
 DEFAULT_XSPH = {"pbf": 0.01, "wcsph": 0.0}
 # Kernel radius h / spacing per scheme. WCSPH's slosh damping is the particle disorder's
 # shear dissipation, which a wider kernel smooths: 2.4 brings the first mode's damping ratio in
-# a 3.5 / 7 cm cylinder from 0.054 to 0.047 for 21% more time; 2.8 boils over
+# a 3.5 / 7 cm cylinder from 0.054 to 0.047, at more pairs per particle; 2.8 boils over
 # (``docs/liquid.md``). PBF's kernel stays at Macklin & Mueller's 2.
 DEFAULT_SMOOTHING_RATIO = {"pbf": 2.0, "wcsph": 2.4}
 DEFAULT_DENSITY_DIFFUSION = 0.1  # delta of "continuity", times the kernel radius

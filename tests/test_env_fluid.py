@@ -170,6 +170,7 @@ def test_no_sloshing_force_before_the_liquid_has_been_stepped(liquid_env):
     liquid = base.liquid
     pose = base.cup.pose.raw_pose.numpy().astype(np.float64)
     liquid.reset(pose, [0], np.array([base.scene_builder.fill_heights[0]]))
+    base.set_state_dict(base.get_state_dict())  # a replay's first state is saved here
     force, torque = liquid.sloshing_wrench(pose, pose[:, :3], 0.01)
     assert not force.any() and not torque.any(), (force, torque)
     liquid.step(pose, 0.01)

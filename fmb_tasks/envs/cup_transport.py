@@ -572,9 +572,12 @@ class CupTransportEnv(BaseEnv):
         for key, template in self.liquid.state_dict().items():
             template = np.asarray(template)
             if key not in saved:
-                if key not in CupLiquid.COUPLING_STATE_KEYS:
-                    # This env's own coupling state would not match the loaded poses.
-                    merged[key] = template
+                template = template.copy()
+                if key in CupLiquid.COUPLING_STATE_IF_MISSING:
+                    # The loaded rows' poses are not this env's: they get no history.
+                    template.reshape(self.num_envs, -1)[rows] = \
+                        CupLiquid.COUPLING_STATE_IF_MISSING[key]
+                merged[key] = template
                 continue
             value = np.asarray(torch.as_tensor(saved[key]).cpu())
             if template.shape[0] != self.num_envs:  # solver-wide scalar, repeated per env

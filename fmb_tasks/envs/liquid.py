@@ -57,8 +57,13 @@ class CupLiquid:
     """The liquid of every sub-scene, stepped at each physics step from the cup poses."""
 
     #: State of the coupling beside the solver's, per env: the rigid reference's pose history
-    #: (3 steps x xyz, oldest first) and the low-pass filtered sloshing force and torque.
-    COUPLING_STATE_KEYS = ("rigid_com_history", "slosh_wrench")
+    #: (3 steps x xyz, oldest first), the low-pass filtered sloshing force and torque, and
+    #: whether the liquid's force is known yet (not between a reset and the first step).
+    COUPLING_STATE_KEYS = ("rigid_com_history", "slosh_wrench", "liquid_force_known")
+    #: What a loaded env takes for a key that its file lacks (files older than the key): no pose
+    #: history (no rigid acceleration until two steps are seen) and a known force. The filter
+    #: keeps its state.
+    COUPLING_STATE_IF_MISSING = {"rigid_com_history": np.nan, "liquid_force_known": True}
 
     def __init__(self, num_envs: int, particle_spacing: float, device: str,
                  sleep_after: float | None = None, scheme: str = "pbf") -> None:
@@ -179,20 +184,22 @@ class CupLiquid:
         state["rigid_com_history"] = (self._rigid_com_history.transpose(1, 0, 2)
                                       .reshape(self.num_envs, 9).copy())
         state["slosh_wrench"] = np.concatenate([self._slosh, self._slosh_torque], axis=1)
+        state["liquid_force_known"] = self._liquid_force_known[:, None].copy()
         return state
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        """Load ``state_dict()``'s output. States saved without the coupling's keys (older
-        trajectory files) leave the filter as it is and give no rigid acceleration until two
-        steps have been seen."""
+        """Load ``state_dict()``'s output. Coupling keys it lacks (older trajectory files) are
+        taken as ``COUPLING_STATE_IF_MISSING`` says."""
         self.sim.load_state_dict({k: v for k, v in state.items()
                                   if k not in self.COUPLING_STATE_KEYS})
-        if "rigid_com_history" in state:
-            history = np.asarray(state["rigid_com_history"], np.float64)
-            self._rigid_com_history = history.reshape(self.num_envs, 3, 3).transpose(1, 0, 2).copy()
-        else:
-            self._rigid_com_history[:] = np.nan
+        missing = self.COUPLING_STATE_IF_MISSING
+        history = np.asarray(state.get("rigid_com_history", np.full((self.num_envs, 9),
+                                                                    missing["rigid_com_history"])),
+                             np.float64)
+        self._rigid_com_history = history.reshape(self.num_envs, 3, 3).transpose(1, 0, 2).copy()
         if "slosh_wrench" in state:
             wrench = np.asarray(state["slosh_wrench"], np.float64).reshape(self.num_envs, 6)
             self._slosh, self._slosh_torque = wrench[:, :3].copy(), wrench[:, 3:].copy()
-        self._liquid_force_known[:] = True
+        known = state.get("liquid_force_known", np.full(self.num_envs,
+                                                        missing["liquid_force_known"]))
+        self._liquid_force_known = np.asarray(known).reshape(self.num_envs).astype(bool)

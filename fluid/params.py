@@ -91,6 +91,10 @@ class SolverParams:
         # only filters them instead of searching the grid.
         skin = 0.25 * h
         reach = h + skin
+        # A candidate list has room for 1.5x the rest lattice's sites within the reach (a power
+        # of two): compressed or splashing liquid packs more, and a full list drops pairs.
+        lattice_sites = 4.0 / 3.0 * math.pi * (reach / s) ** 3
+        max_candidates = 1 << math.ceil(math.log2(1.5 * lattice_sites))
         # Grid keys: cells wrap modulo row_width in x and rows_yz in y and z (powers of two),
         # one block of row_width * rows_yz^2 slots per env.  Cells that share a key are 8 cells
         # (8 reach) apart in y or z or 16 half cells in x, so the distance test alone rejects
@@ -139,7 +143,7 @@ class SolverParams:
             max_speed=10.0,  # far above robot-induced liquid speeds
             wall_table_size=64,
             max_neighbours=64,
-            max_candidates=128,
+            max_candidates=max_candidates,
             skin=skin,
             reach=reach,
             cell_size_x=0.5 * reach,

@@ -79,6 +79,8 @@ def test_settles_and_holds_through_a_hard_shake(wcsph) -> None:
         q = fluid.axis_angle_quat([0, 1, 0], env * 0.25 * math.sin(2 * math.pi * 1.5 * t))
         pose = np.concatenate([[env * 0.02 * math.sin(2 * math.pi * 2 * t), 0.0, 0.0], q])[None]
         wcsph.step(pose, DT)
+        # A full candidate list drops pairs (the wider kernel reaches more sites).
+        assert wcsph.grid.candidate_count.to_numpy().max() < wcsph.grid.prm.max_candidates - 1
         x = wcsph.positions()[0][:n0]
         assert np.isfinite(x).all()
         local = (x - pose[0, :3]) @ fluid.quat_to_matrix(q)

@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from fmb_tasks import cli
-from fmb_tasks.evaluation import EvalSettings, evaluate, markdown_table
+from fmb_tasks.evaluation import EvalSettings, evaluate
+from fmb_tasks.report import markdown_table
 from fmb_tasks.splits import EVAL_SPLITS
 from policies.registry import make_policy
 

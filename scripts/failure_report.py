@@ -17,8 +17,8 @@ import tyro
 
 from fmb_tasks import cli
 from fmb_tasks.contact_sheet import contact_sheet, save_image
-from fmb_tasks.evaluation import failure_mode, failure_modes, failure_table
 from fmb_tasks.jobs import JsonlLog
+from fmb_tasks.report import failure_mode, failure_modes, failure_table
 
 
 @dataclass

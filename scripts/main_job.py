@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fmb_tasks import cli
-from fmb_tasks.evaluation import EvalSettings, evaluate, merge_tables
+from fmb_tasks.evaluation import EvalSettings, evaluate
+from fmb_tasks.report import merge_tables
 from fmb_tasks.splits import EVAL_SPLITS, check_split
 from policies.common.checkpoint import checkpoint_type
 from policies.registry import make_policy

@@ -11,7 +11,7 @@ from pathlib import Path
 import tyro
 
 from fmb_tasks import cli
-from fmb_tasks.evaluation import merge_tables
+from fmb_tasks.report import merge_tables
 
 
 @dataclass

@@ -9,7 +9,8 @@ import sys
 
 import pytest
 
-from fmb_tasks.evaluation import EpisodeOutcome, EvalSettings, aggregate, evaluate, merge_tables
+from fmb_tasks.evaluation import EpisodeOutcome, EvalSettings, evaluate
+from fmb_tasks.report import aggregate, merge_tables
 from policies.registry import make_policy
 
 
@@ -198,7 +199,7 @@ def test_eval_refuses_a_checkpoint_that_would_run_code(tmp_path):
 
 
 def test_failure_modes_classify_each_trial_once():
-    from fmb_tasks.evaluation import FAILURE_MODES, failure_modes, failure_table
+    from fmb_tasks.report import FAILURE_MODES, failure_modes, failure_table
 
     base = dict(split="in_domain", seed=0, success=False, spill_fraction=0.0,
                 max_tilt_deg=3.0, grasped=True, placed=True)

@@ -1,0 +1,45 @@
+"""Settings of the Position Based Fluids scheme (``fluid.pbf.PBFFluid``), validated."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+from .configuration import WATER_VISCOSITY, LiquidConfig
+
+# The s_corr exponent is compiled into the kernels (``constraints.py``: (W / W(dq))^4).
+SCORR_EXPONENT = 4
+
+
+@dataclass(frozen=True)
+class PBFConfig(LiquidConfig):
+    """Macklin & Mueller's (2013) position-based fluid; the fields of :class:`LiquidConfig`
+    with PBF's defaults (kernel radius 2 s, XSPH 0.01), plus the projection's knobs."""
+
+    scheme: ClassVar[str] = "pbf"
+
+    solver_iterations: int = 3
+    """Jacobi iterations of the density constraint per substep (>= 1)."""
+    relaxation: float = 0.05
+    """Constraint-force-mixing epsilon of eq. (11) as a fraction of the rest-lattice sum
+    |grad C|^2 (>= 0; scale free, so the same value works at any spacing)."""
+    scorr_k: float = 0.1
+    """Tensile-instability term k of eq. (13), as a fraction of the rest-lattice lambda
+    scale 1 / G0 (>= 0; 0 turns it off)."""
+    scorr_dq: float = 0.2
+    """dq of eq. (13) as a fraction of the kernel radius h, in (0, 1)."""
+    scorr_n: int = SCORR_EXPONENT
+    """Exponent n of eq. (13); the kernels implement n = 4 only."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.viscosity != WATER_VISCOSITY:  # PBF's XSPH is numerical, not a viscosity
+            raise ValueError(
+                'PBFConfig.viscosity is modelled by scheme="wcsph"; with "pbf" the valid value '
+                f"is water's {WATER_VISCOSITY} m^2/s, got {self.viscosity!r}")
+        self._check_int("solver_iterations", low=1)
+        self._check_real("relaxation", low=0.0)
+        self._check_real("scorr_k", low=0.0)
+        self._check_real("scorr_dq", low=0.0, high=1.0, low_open=True, high_open=True)
+        if self.scorr_n != SCORR_EXPONENT:
+            self._fail("scorr_n", f"{SCORR_EXPONENT} (the exponent compiled into the kernels)")

@@ -1,0 +1,92 @@
+"""Settings of the weakly compressible SPH scheme (``fluid.wcsph.WCSPHFluid``), validated."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+from .configuration import LiquidConfig
+
+DENSITY_MODES = ("continuity", "summation")
+# Monaghan's alpha per density mode: summation's surface layer needs more to settle.
+DEFAULT_ARTIFICIAL_VISCOSITY = {"continuity": 0.02, "summation": 0.04}
+DEFAULT_DENSITY_DIFFUSION = 0.1  # delta of "continuity", times the kernel radius
+WCSPH_PAIR_LOOPS = ("auto", "half")
+
+
+@dataclass(frozen=True)
+class WCSPHConfig(LiquidConfig):
+    """Weakly compressible SPH: the fields of :class:`LiquidConfig` with WCSPH's defaults,
+    plus the equation of state, the viscosities and the density's evaluation.
+
+    Defaults that differ from PBF's: kernel radius 2.4 s (WCSPH's slosh damping is the particle
+    disorder's shear dissipation, which a wider kernel smooths: 2.4 brings the first mode's
+    damping ratio in a 3.5 / 7 cm cylinder from 0.054 to 0.047, at more pairs per particle; 2.8
+    boils over, ``docs/liquid.md``) and no XSPH (the artificial viscosity does its job, and
+    XSPH at WCSPH's ~4x more substeps would double the slosh damping).
+    """
+
+    scheme: ClassVar[str] = "wcsph"
+
+    smoothing_ratio: float = 2.4
+    xsph_viscosity: float = 0.0
+    pair_loops: str = "auto"
+    """"auto" or "half": WCSPH runs on the half pair loops (CPU) only."""
+    sound_speed: float = 5.0
+    """c (m/s, > 0) of the equation of state p = rho_0 c^2 (rho / rho_0 - 1); the
+    hydrostatic compression at depth d is g d / c^2 (2.7% at 7 cm for 5 m/s)."""
+    artificial_viscosity: float | None = None
+    """Monaghan's alpha (>= 0): a numerical stabiliser adding about alpha c h / 10 of
+    kinematic viscosity.  None: 0.02 with "continuity", 0.04 with "summation" (whose liquid
+    does not settle below ~0.03)."""
+    density_mode: str = "continuity"
+    """"continuity": integrated from the velocity divergence with delta-SPH density diffusion,
+    so the surface keeps rest density.  "summation": the kernel sum over the neighbours, which
+    falls short within a kernel radius of the free surface."""
+    density_diffusion: float | None = None
+    """delta of the "continuity" density diffusion (>= 0; None: 0.1).  It multiplies the
+    kernel radius h, twice the smoothing length that the delta-SPH papers multiply, so 0.1
+    here is their 0.2.  Only with "continuity"."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._check_choice("pair_loops", WCSPH_PAIR_LOOPS,
+                           ': WCSPH runs on the "half" pair loops (CPU) only')
+        self._check_real("sound_speed", low=0.0, low_open=True, unit="m/s")
+        if self.artificial_viscosity is not None:
+            self._check_real("artificial_viscosity", low=0.0, none_ok=True)
+        self._check_choice("density_mode", DENSITY_MODES)
+        if self.density_diffusion is not None:
+            if self.density_mode != "continuity":
+                raise ValueError(
+                    'WCSPHConfig.density_diffusion is a setting of density_mode="continuity" '
+                    f"(leave it None), got {self.density_diffusion!r} with "
+                    f"density_mode={self.density_mode!r}")
+            self._check_real("density_diffusion", low=0.0, none_ok=True)
+
+    @property
+    def effective_artificial_viscosity(self) -> float:
+        """alpha, the density mode's default when ``artificial_viscosity`` is None."""
+        if self.artificial_viscosity is None:
+            return DEFAULT_ARTIFICIAL_VISCOSITY[self.density_mode]
+        return float(self.artificial_viscosity)
+
+    @property
+    def effective_density_diffusion(self) -> float:
+        """delta, 0.1 when ``density_diffusion`` is None."""
+        if self.density_diffusion is None:
+            return DEFAULT_DENSITY_DIFFUSION
+        return float(self.density_diffusion)
+
+    @property
+    def integrates_density(self) -> bool:
+        return self.density_mode == "continuity"
+
+    def substep_cap(self) -> float:
+        """The longest substep (s): ``max_substep_dt``, the acoustic CFL condition
+        dt <= 0.4 h / c and the viscous one dt <= 0.125 (h / 2)^2 / nu (Morris et al. 1997,
+        smoothing length h / 2)."""
+        s, ratio, nu = self.particle_spacing, self.smoothing_ratio, self.viscosity
+        return min(float(self.max_substep_dt), 0.4 * ratio * s / self.sound_speed,
+                   0.125 * (0.5 * ratio * s) ** 2 / nu if nu > 0 else math.inf)

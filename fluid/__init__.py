@@ -60,7 +60,7 @@ Solver (``PBFFluid``)
 """
 
 from .cavity import CupCavity
-from .pbf import SCHEMES, WATER_VISCOSITY, PBFFluid
+from .solver import SCHEMES, WATER_VISCOSITY, PBFFluid
 from .pose import axis_angle_quat, quat_to_matrix, slerp
 
 __all__ = ["SCHEMES", "WATER_VISCOSITY", "CupCavity", "PBFFluid", "axis_angle_quat",

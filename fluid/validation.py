@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .cavity import CupCavity
-from .pbf import PBFFluid
+from .solver import PBFFluid
 
 GRAVITY = 9.81  # m/s^2
 # Short names of ``PBFFluid`` arguments in ``solver_options``.

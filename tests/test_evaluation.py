@@ -41,15 +41,23 @@ def test_aggregate_matches_hand_computation():
     assert seed0["max_tilt_deg"] == pytest.approx(6.0)
     assert seed0["trajectory_smoothness"] == pytest.approx(200.0)
     summary = result["in_domain"]["summary"]
-    # SR over seeds: mean(66.67, 33.33) = 50, population std 16.67.
-    assert summary["success_rate"]["mean"] == pytest.approx(50.0)
-    assert summary["success_rate"]["std"] == pytest.approx(50 / 3)
-    # OE per seed 0.3 and 0.6.
-    assert summary["orientation_error"]["mean"] == pytest.approx(0.45)
-    assert summary["orientation_error"]["std"] == pytest.approx(0.15)
+    # Pooled over both seeds: 3 of 6 trials, Wilson 95% [18.76, 81.24] %.
+    sr = summary["success_rate"]
+    assert (sr["mean"], sr["trials"], sr["successes"]) == (pytest.approx(50.0), 6, 3)
+    assert (sr["low"], sr["high"]) == pytest.approx((18.7616, 81.2384), abs=1e-3)
+    # Across seeds: mean(66.67, 33.33) = 50, population std 16.67.
+    assert sr["seed_mean"] == pytest.approx(50.0) and sr["seed_std"] == pytest.approx(50 / 3)
+    # OE over the three successes (0.2, 0.4, 0.6), not the mean of the seeds' 0.3 and 0.6.
+    oe = summary["orientation_error"]
+    assert oe["mean"] == pytest.approx(0.4) and oe["n"] == 3
+    assert 0.2 <= oe["low"] < 0.4 < oe["high"] <= 0.6
+    assert oe["seed_mean"] == pytest.approx(0.45) and oe["seed_std"] == pytest.approx(0.15)
     zero = result["ood_object"]["summary"]
-    assert zero["success_rate"]["mean"] == 0.0
-    assert math.isnan(zero["orientation_error"]["mean"])
+    assert zero["success_rate"]["mean"] == 0.0 and zero["success_rate"]["low"] == 0.0
+    assert zero["success_rate"]["high"] == pytest.approx(65.762, abs=1e-3)  # 0 of 2
+    assert zero["orientation_error"]["n"] == 0
+    assert all(math.isnan(zero["orientation_error"][k]) for k in ("mean", "low", "high",
+                                                                 "seed_mean", "seed_std"))
 
 
 def test_grasp_and_place_rates_count_all_trials():
@@ -63,8 +71,103 @@ def test_grasp_and_place_rates_count_all_trials():
     seed0 = result["in_domain"]["per_seed"][0]
     assert seed0["grasp_rate"] == pytest.approx(200 / 3)
     assert seed0["place_rate"] == pytest.approx(100 / 3)
-    assert result["in_domain"]["summary"]["grasp_rate"]["mean"] == pytest.approx(200 / 3)
+    grasp = result["in_domain"]["summary"]["grasp_rate"]
+    assert grasp["mean"] == pytest.approx(200 / 3)
+    assert (grasp["successes"], grasp["trials"]) == (2, 3)
+    assert result["in_domain"]["summary"]["place_rate"]["successes"] == 1
     assert result["ood_scene"]["summary"]["grasp_rate"]["mean"] == 0.0
+
+
+def _results_file(path, method, outcomes):
+    """A results.json as scripts/eval.py writes it, from hand-made outcomes."""
+    from dataclasses import asdict
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"method": method, "settings": {},
+                                "aggregates": aggregate(outcomes),
+                                "episodes": [asdict(o) for o in outcomes]}))
+    return path
+
+
+def _seed_run(split, seed, successes, trials=50, oe=0.11):
+    return [_outcome(split, seed, i, i < successes, oe=oe, mta=2.0, ts=40.0)
+            for i in range(trials)]
+
+
+def test_tables_print_rates_with_wilson_intervals():
+    from fmb_tasks.report import markdown_table
+
+    # 38 of 50 -> 76.0 [62.6, 85.7]; a constant OE has a zero-width bootstrap interval.
+    table = markdown_table("m", aggregate(_seed_run("in_domain", 0, 38)))
+    row = next(line for line in table.splitlines() if line.startswith("| in_domain |"))
+    assert row.startswith("| in_domain | m | 50 | 76.0 [62.6, 85.7] | 0.11 [0.11, 0.11] | ")
+    assert "±" not in table and "Wilson 95%" in table
+    header = table.splitlines()[0]
+    assert header.count("|") == row.count("|") and "grasp (%)" in header
+    # No success: no OE/MTA/TS.
+    none = markdown_table("m", aggregate(_seed_run("ood_scene", 0, 0, trials=10)))
+    assert "| 0.0 [0.0, 27.8] | n/a | n/a | n/a |" in none
+
+
+def test_merge_tables_pools_files_with_one_name_and_adds_seed_rows(tmp_path):
+    seed0 = _results_file(tmp_path / "s0" / "results.json", "ldp", _seed_run("in_domain", 0, 40))
+    seed1 = _results_file(tmp_path / "s1" / "results.json", "ldp", _seed_run("in_domain", 1, 36))
+    # Another split of the same method in its own file, as docs/table1.md is made.
+    ood = _results_file(tmp_path / "ood" / "results.json", "ldp", _seed_run("ood_scene", 0, 45))
+    other = _results_file(tmp_path / "x" / "results.json", "expert",
+                          _seed_run("in_domain", 0, 50))
+    table = merge_tables([seed0, seed1, ood, other])  # same method: pooled by default
+    lines = table.splitlines()
+    # 76 of 100 trials: one row with the pooled interval, narrower than one seed's.
+    assert "| ldp | 100 | 76.0 [66.8, 83.3] |" in table
+    assert sum(line.startswith("| ldp |") for line in lines) == 2  # in_domain and ood_scene
+    assert "| expert | 50 | 100.0 [92.9, 100.0] |" in table and "↳" not in table
+    named = merge_tables([seed0, seed1, other], ["LDP", "LDP", "expert"], per_seed=True)
+    rows = [line.split(" | ")[0] for line in named.splitlines()[3:] if line.startswith("|")]
+    assert rows == ["| LDP", "| ↳ seed 0", "| ↳ seed 1", "| expert"]  # one seed: no seed row
+    assert "| ↳ seed 0 | 50 | 80.0 [67.0, 88.8] |" in named
+    assert "| ↳ seed 1 | 50 | 72.0 [58.3, 82.5] |" in named
+    apart = merge_tables([seed0, seed1], ["seed 0", "seed 1"])
+    assert "| seed 0 | 50 | 80.0 [67.0, 88.8] |" in apart
+    # The same trial twice would count twice.
+    with pytest.raises(ValueError, match="both hold in_domain seed 0 config 0"):
+        merge_tables([seed0, seed0])
+    with pytest.raises(ValueError, match="one name per file"):
+        merge_tables([seed0], ["x", "y"])
+    # Pooling runs of another protocol is allowed, but said.
+    wcsph = json.loads(seed1.read_text()) | {"settings": {"liquid_scheme": "wcsph"}}
+    (tmp_path / "s1" / "results.json").write_text(json.dumps(wcsph))
+    (tmp_path / "s0" / "results.json").write_text(
+        json.dumps(json.loads(seed0.read_text()) | {"settings": {"liquid_scheme": "pbf"}}))
+    with pytest.warns(UserWarning, match="different liquid_scheme: 'pbf' in .*'wcsph' in"):
+        merge_tables([seed0, seed1], ["LDP", "LDP"])
+
+
+def test_aggregate_records_leaves_unlogged_flags_unknown():
+    from fmb_tasks.report import aggregate_records
+
+    old = [{"split": "in_domain", "seed": 0, "config_index": i, "success": i == 0,
+            "spill_fraction": 0.0, "orientation_error": 0.1, "max_tilt_deg": 1.0,
+            "trajectory_smoothness": 5.0, "steps": 10} for i in range(4)]
+    summary = aggregate_records(old)["in_domain"]["summary"]
+    assert summary["success_rate"]["mean"] == 25.0
+    assert math.isnan(summary["grasp_rate"]["mean"]) and summary["grasp_rate"]["successes"] is None
+
+
+def test_make_table_cli_pools_and_plots(tmp_path):
+    import cv2
+
+    files = [str(_results_file(tmp_path / f"s{seed}" / "results.json", "ldp",
+                               _seed_run("in_domain", seed, 30 + seed))) for seed in (0, 1)]
+    out = subprocess.run([sys.executable, "scripts/make_table.py", *files,
+                          str(tmp_path / "s0"), "--names", "LDP", "LDP", "again",
+                          "--per-seed", "--plot", str(tmp_path / "plots")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "| LDP | 100 | 61.0 [51.2, 70.0] |" in out.stdout and "| ↳ seed 1 |" in out.stdout
+    for name in ("success_rate.png", "tilt_spill.png"):
+        image = cv2.imread(str(tmp_path / "plots" / name))
+        assert image is not None and image.shape[0] > 300 and image.std() > 10
 
 
 def test_policy_lookup_errors_name_the_choices(tmp_path):
@@ -146,13 +249,14 @@ def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
         evaluate(EvalSettings(policy="random", num_configs=1, seeds=(0,), fluid=False),
                  tmp_path / "a", make_policy)
 
-    table = merge_tables([tmp_path / "a" / "results.json", tmp_path / "b" / "results.json"])
-    assert table.count("| scripted |") == 5 and "**ood_scene**" in table
+    # Both runs are "scripted" and hold the same in_domain trial: pooling them would count it
+    # twice, so they need names of their own.
+    with pytest.raises(ValueError, match="both hold in_domain seed 0 config 0"):
+        merge_tables([tmp_path / "a" / "results.json", tmp_path / "b" / "results.json"])
     named = merge_tables([tmp_path / "a" / "results.json", tmp_path / "b" / "results.json"],
                          ["scripted A", "scripted B"])
-    assert "| scripted A |" in named and "| scripted B |" in named
-    with pytest.raises(ValueError, match="one name per file"):
-        merge_tables([tmp_path / "a" / "results.json"], ["x", "y"])
+    assert named.count("| scripted A | 1 |") == 4 and named.count("| scripted B | 1 |") == 1
+    assert "**ood_scene**" in named
 
 
 def test_make_table_cli_rejects_missing_files(tmp_path):

@@ -1,4 +1,4 @@
-"""fluid: batched Position Based Fluids (PBF) for liquid carried in moving cups.
+"""fluid: batched particle liquids (PBF and WCSPH) for liquid carried in moving cups.
 
 Standalone (numpy + Taichi; no SAPIEN/ManiSkill imports).  SI units throughout: metres,
 seconds, kilograms, newtons.  Poses are ``(x, y, z, qw, qx, qy, qz)`` in the world frame (SAPIEN
@@ -8,11 +8,29 @@ Quick start::
 
     import fluid
     cav = fluid.CupCavity.cylinder(radius=0.035, height=0.10, wall_thickness=0.003)
-    sim = fluid.PBFFluid(cav, num_envs=4, fill_height=0.06, particle_spacing=0.005,
-                         device="cpu", cavity_offset=0.004)
+    sim = fluid.Liquid(cav, num_envs=4, fill_height=0.06, particle_spacing=0.005,
+                       device="cpu", cavity_offset=0.004)   # scheme=None: DEFAULT_SCHEME
     sim.reset(cup_poses)                 # (num_envs, 7)
     sim.step(cup_poses_next, dt=0.01)    # cup moves linearly / slerp between the two poses
     sim.spilled_fraction(), sim.cup_wrench(), sim.liquid_mass(), sim.positions()
+
+Schemes
+    ``SCHEMES`` = ("pbf", "wcsph"), ``DEFAULT_SCHEME`` = "pbf".  Each scheme is a config
+    dataclass (validated on construction, one-line ValueErrors) and a solver class sharing the
+    host API of ``solver.LiquidSolver``:
+
+    ========  =================================  ====================================
+    scheme    config                             solver
+    ========  =================================  ====================================
+    "pbf"     ``configuration_pbf.PBFConfig``     ``pbf.PBFFluid`` (Macklin & Mueller 2013)
+    "wcsph"   ``configuration_wcsph.WCSPHConfig`` ``wcsph.WCSPHFluid`` (Monaghan; delta-SPH)
+    ========  =================================  ====================================
+
+    ``Liquid(cavity, ..., scheme=None, config=None, **overrides)`` builds one; ``overrides``
+    are fields of the scheme's config (``Liquid(cav, scheme="wcsph", sound_speed=8.0)``), and
+    an unknown scheme or field is a ValueError that lists the valid ones.  The solver classes
+    take the same arguments.  ``import fluid`` alone loads no Taichi: the names, the configs
+    and ``CupCavity`` are cheap; a solver class loads Taichi on first use.
 
 Geometry
     ``CupCavity.cylinder(radius, height, wall_thickness)`` or
@@ -23,9 +41,9 @@ Geometry
     ``wall_thickness`` thick).  The outer wall is the inner profile offset radially by
     ``wall_thickness``.  Boundaries use exact signed distances to the revolved polyline.
 
-Solver (``PBFFluid``)
+Solver (``PBFFluid``; ``WCSPHFluid`` differs where ``wcsph.py`` says)
     * Liquid: rho = 1000 kg/m^3, particle mass = rho * spacing^3, kernel radius h = 2 * spacing
-      (``smoothing_ratio``; 2.4 with ``scheme="wcsph"``), poly6 density / spiky gradient
+      (``smoothing_ratio``; 2.4 for "wcsph"), poly6 density / spiky gradient
       kernels normalised by the rest-lattice sum, compression-only density constraint,
       ``solver_iterations`` = 3 Jacobi iterations, relaxation epsilon = 0.05 x the
       rest-lattice sum |grad C|^2, tensile term
@@ -59,9 +77,32 @@ Solver (``PBFFluid``)
       particle's neighbours in parallel loops.  Same physics up to float rounding (test).
 """
 
-from .cavity import CupCavity
-from .solver import SCHEMES, WATER_VISCOSITY, PBFFluid
-from .pose import axis_angle_quat, quat_to_matrix, slerp
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["SCHEMES", "WATER_VISCOSITY", "CupCavity", "PBFFluid", "axis_angle_quat",
-           "quat_to_matrix", "slerp"]
+from .cavity import CupCavity
+from .configuration import WATER_VISCOSITY, LiquidConfig
+from .configuration_pbf import PBFConfig
+from .configuration_wcsph import WCSPHConfig
+from .pose import axis_angle_quat, quat_to_matrix, slerp
+from .schemes import DEFAULT_SCHEME, SCHEMES, Liquid, config_class, solver_class
+
+if TYPE_CHECKING:
+    from .pbf import PBFFluid
+    from .solver import LiquidSolver
+    from .wcsph import WCSPHFluid
+
+# The solver classes import Taichi (about a second, and a banner on stdout): loaded on first use.
+_LAZY = {"LiquidSolver": ".solver", "PBFFluid": ".pbf", "WCSPHFluid": ".wcsph"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name], __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["DEFAULT_SCHEME", "SCHEMES", "WATER_VISCOSITY", "CupCavity", "Liquid", "LiquidConfig",
+           "LiquidSolver", "PBFConfig", "PBFFluid", "WCSPHConfig", "WCSPHFluid",
+           "axis_angle_quat", "config_class", "quat_to_matrix", "slerp", "solver_class"]

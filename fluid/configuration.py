@@ -59,8 +59,11 @@ class LiquidConfig:
     """XSPH velocity smoothing c in [0, 1] (weights normalised to sum ~1; numerical, not the
     liquid's viscosity)."""
     vorticity_epsilon: float = 0.0
-    """Vorticity confinement strength (m/s), >= 0; 0 compiles it out (Macklin & Mueller 2013,
-    eq. 15-16)."""
+    """Vorticity confinement strength (m/s), >= 0; 0 (off) compiles it out.  Each liquid
+    particle is accelerated by epsilon (N x omega), omega the SPH curl of the velocity and N
+    the unit gradient of |omega| (Macklin & Mueller 2013, eq. 15-16), which returns rotation
+    lost to XSPH and the solver's damping.  Off by default: the task's transports are slow and
+    the term adds energy; it costs one extra neighbour loop."""
     viscosity: float = WATER_VISCOSITY
     """The liquid's kinematic viscosity nu (m^2/s).  Schemes without a physical viscosity term
     accept water's value only."""
@@ -76,12 +79,18 @@ class LiquidConfig:
     profile_capacity: int = 0
     """Inner-profile points to reserve per cup (>= 0; 0: as many as the cups have)."""
     pair_loops: str = "auto"
-    """How the neighbour sums run: "half" (CPU: one thread, each pair once), "full" (every
-    particle sums all its neighbours in parallel loops, the GPU way) or "auto" ("half" on CPU,
-    "full" on CUDA)."""
+    """How the neighbour sums run.  "half" (CPU only): one thread walks the particles in
+    order and evaluates each pair once, adding its term to both particles (the sums are
+    symmetric or antisymmetric in i, j), so no loop is handed to the thread pool.  "full":
+    every particle sums over all its neighbours in parallel loops, each pair evaluated twice
+    (the GPU way).  "auto": "half" on CPU, "full" on CUDA.  Same physics up to float
+    rounding."""
     sleep_after: float | None = None
-    """Seconds (>= 0) every cup must stand still, with no spilled particle moving, before
-    ``step`` holds the liquid instead of integrating it; None: never."""
+    """Seconds (>= 0; None: never).  Once every cup has stood still (pose unchanged within
+    ``solver.SLEEP_DISTANCE`` and ``SLEEP_ANGLE``) this long and no spilled particle is still
+    moving, ``step`` holds the liquid as it is instead of integrating it: a settled liquid in a
+    still cup is at rest, and what the solver would add is its numerical jitter.  Any cup
+    motion wakes it at once (the physics engines' sleeping of resting bodies)."""
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:

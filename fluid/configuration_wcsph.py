@@ -25,6 +25,12 @@ class WCSPHConfig(LiquidConfig):
     damping ratio in a 3.5 / 7 cm cylinder from 0.054 to 0.047, at more pairs per particle; 2.8
     boils over, ``docs/liquid.md``) and no XSPH (the artificial viscosity does its job, and
     XSPH at WCSPH's ~4x more substeps would double the slosh damping).
+
+    ``viscosity`` (the liquid's nu, water's by default) is applied as Morris et al.'s (1997)
+    laminar term with a free-slip wall.  At the default spacing water's nu is far below the
+    numerical dissipation (``artificial_viscosity`` adds about 1e-4 m^2/s), and the term is
+    consistent in the bulk only: within a kernel radius of a wall or the surface the cut
+    kernel misstates it, so more viscous liquids are not yet quantitative (``docs/liquid.md``).
     """
 
     scheme: ClassVar[str] = "wcsph"

@@ -1,4 +1,4 @@
-"""Solver constants derived from the ``PBFFluid`` arguments (plain Python, SI units).
+"""Solver constants derived from a scheme's config (plain Python, SI units).
 
 Every Taichi module of the solver reads its compile-time constants from one
 :class:`SolverParams`.  They are Python floats and ints, so the Taichi functions fold them into
@@ -12,13 +12,46 @@ import math
 from dataclasses import dataclass
 
 from ._sph import lattice_constants
+from .configuration import LiquidConfig
+from .configuration_pbf import PBFConfig
+from .configuration_wcsph import WCSPHConfig
 
 GRAVITY = 9.81  # m/s^2, along -z of the world frame
 
 
 @dataclass(frozen=True)
+class _SchemeTerms:
+    """The scheme-specific inputs of :meth:`SolverParams.build`.  Every layout compiles the
+    fields of both schemes, but each reads only its own; the other scheme's get neutral
+    values (no s_corr, no pressure, no viscosity)."""
+
+    solver_iterations: int = 0
+    relaxation: float = 0.0
+    scorr_k: float = 0.0
+    scorr_dq: float = 0.2  # only a non-zero W(dq) to divide by when scorr_k = 0
+    sound_speed: float = 0.0
+    artificial_viscosity: float = 0.0
+    viscosity: float = 0.0
+    density_mode: str = "summation"  # PBF projects onto the summed density
+    density_diffusion: float = 0.0
+
+
+def _scheme_terms(config: LiquidConfig) -> _SchemeTerms:
+    if isinstance(config, PBFConfig):
+        return _SchemeTerms(solver_iterations=int(config.solver_iterations),
+                            relaxation=float(config.relaxation), scorr_k=float(config.scorr_k),
+                            scorr_dq=float(config.scorr_dq))
+    if isinstance(config, WCSPHConfig):
+        return _SchemeTerms(sound_speed=float(config.sound_speed),
+                            artificial_viscosity=config.effective_artificial_viscosity,
+                            viscosity=float(config.viscosity), density_mode=config.density_mode,
+                            density_diffusion=config.effective_density_diffusion)
+    raise ValueError(f"config must be a PBFConfig or a WCSPHConfig, got {type(config).__name__}")
+
+
+@dataclass(frozen=True)
 class SolverParams:
-    """Constants of one solver instance (see :class:`fluid.PBFFluid` for the arguments)."""
+    """Constants of one solver instance (see ``configuration*.py`` for the settings)."""
 
     # ---- sizes
     num_envs: int  # E
@@ -74,13 +107,11 @@ class SolverParams:
     max_boxes: int  # obstacle boxes per env
 
     @staticmethod
-    def build(*, num_envs: int, particles_per_env: int, spacing: float, smoothing_ratio: float,
-              solver_iterations: int, max_substeps: int, pair_loops: str, is_cpu: bool,
-              scheme: str, sound_speed: float, artificial_viscosity: float,
-              viscosity: float, density_mode: str, density_diffusion: float, rest_density: float,
-              relaxation: float, scorr_k: float, scorr_dq: float,
-              xsph_viscosity: float, vorticity_epsilon: float, rest_speed: float,
-              rest_substeps: int, max_boxes: int) -> SolverParams:
+    def build(config: LiquidConfig, *, num_envs: int, particles_per_env: int, pair_loops: str,
+              is_cpu: bool, rest_density: float) -> SolverParams:
+        """The constants of a solver for ``config`` (its ``pair_loops`` already resolved)."""
+        spacing, smoothing_ratio = config.particle_spacing, config.smoothing_ratio
+        scheme = _scheme_terms(config)
         s = float(spacing)
         h = smoothing_ratio * s
         s0, g0 = lattice_constants(s, h)
@@ -107,14 +138,14 @@ class SolverParams:
             num_envs=num_envs,
             particles_per_env=particles_per_env,
             num_particles=num_envs * particles_per_env,
-            max_substeps=int(max_substeps),
-            solver_iterations=int(solver_iterations),
-            scheme=scheme,
-            sound_speed=float(sound_speed),
-            artificial_viscosity=float(artificial_viscosity),
-            viscosity=float(viscosity),
-            density_mode=density_mode,
-            density_diffusion=float(density_diffusion),
+            max_substeps=int(config.max_substeps),
+            solver_iterations=scheme.solver_iterations,
+            scheme=config.scheme,
+            sound_speed=scheme.sound_speed,
+            artificial_viscosity=scheme.artificial_viscosity,
+            viscosity=scheme.viscosity,
+            density_mode=scheme.density_mode,
+            density_diffusion=scheme.density_diffusion,
             pair_loops=pair_loops,
             is_cpu=is_cpu,
             serial_small_loops=is_cpu and num_envs <= 8,
@@ -126,20 +157,20 @@ class SolverParams:
             lattice_grad2=g0,
             c_poly6=c_poly6,
             c_spiky=45.0 / (math.pi * h**6) / s0,
-            relaxation_eps=relaxation * g0,
+            relaxation_eps=scheme.relaxation * g0,
             # s_corr = -k (W(r)/W(dq))^n / G0: 1/G0 is the |lambda| that a unit density error
             # produces in the rest lattice, so k is a fraction of that (scale free).  In raw SI
             # units the paper's k = 0.1 would be ~1e-6 of lambda at h = 1e-2 m (no effect) or,
             # in the rho_0 form, scale with h^-6 (explodes).
-            scorr_coef=-scorr_k / g0,
-            scorr_w_dq=c_poly6 * (h * h - (scorr_dq * h) ** 2) ** 3,
-            xsph=float(xsph_viscosity),
-            vorticity=float(vorticity_epsilon),
+            scorr_coef=-scheme.scorr_k / g0,
+            scorr_w_dq=c_poly6 * (h * h - (scheme.scorr_dq * h) ** 2) ** 3,
+            xsph=float(config.xsph_viscosity),
+            vorticity=float(config.vorticity_epsilon),
             margin=0.5 * s,
             max_dp=0.5 * s,  # robustness under hard shakes
             friction=0.5,
-            rest_speed=float(rest_speed),
-            rest_substeps=int(rest_substeps),
+            rest_speed=float(config.rest_speed),
+            rest_substeps=int(config.rest_substeps),
             max_speed=10.0,  # far above robot-induced liquid speeds
             wall_table_size=64,
             max_neighbours=64,
@@ -154,5 +185,5 @@ class SolverParams:
             num_keys=num_keys,
             scan_block=block,
             num_scan_blocks=(num_keys + block - 1) // block,
-            max_boxes=int(max_boxes),
+            max_boxes=int(config.max_boxes),
         )

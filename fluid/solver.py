@@ -1,15 +1,17 @@
-"""Batched Position Based Fluids (Macklin & Mueller 2013) inside moving cups: the host API.
+"""The host API that every liquid scheme shares: :class:`LiquidSolver`.
 
-:class:`PBFFluid` validates the arguments, owns the solver's parts and moves data between numpy
-and Taichi; the solver itself is split by job:
+A scheme's solver (``pbf.py``: :class:`~fluid.pbf.PBFFluid`, ``wcsph.py``:
+:class:`~fluid.wcsph.WCSPHFluid`) subclasses it with its config class and its pair-loop
+layout; everything else lives here or in the parts both schemes use:
 
-* ``params.py``      constants derived from the arguments (kernel coefficients, grid sizes);
+* ``configuration*.py``  the validated settings of each scheme;
+* ``params.py``      constants derived from the config (kernel coefficients, grid sizes);
 * ``particles.py``   per-particle fields and the per-env reduction (impulses, counts);
 * ``geometry.py``    cups, obstacles and cup poses on the device; boundary projections;
 * ``neighbours.py``  grid keys, counting sort, Verlet candidate lists;
-* ``constraints.py`` the PBF terms (density constraint, lambda, Delta p, XSPH, vorticity);
-* ``substep.py``     prediction and neighbour search, shared by both pair layouts;
-* ``layout_full.py`` / ``layout_half.py``  the two ways to loop over the neighbour sums.
+* ``constraints.py`` the kernels and pair terms (density constraint, lambda, XSPH, vorticity);
+* ``substep.py``     prediction and neighbour search, shared by every pair layout;
+* ``layout_full.py`` / ``layout_half.py`` / ``layout_wcsph.py``  the loops over the pair sums.
 
 All environments share one set of flat particle fields of size ``num_envs * P`` (particle i
 belongs to env ``i // P``), so every env steps in the same few kernel launches.
@@ -18,7 +20,7 @@ belongs to env ``i // P``), so every env steps in the same few kernel launches.
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import taichi as ti
@@ -27,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from ._sph import wall_tables
 from ._ti import ensure_taichi
 from .cavity import CupCavity
+from .configuration import LiquidConfig
 from .constraints import PBFConstraints
 from .geometry import (
     CupGeometry,
@@ -35,35 +38,19 @@ from .geometry import (
     profile_capacities,
     substep_pose_matrices,
 )
-from .layout_full import FullPairLoops
-from .layout_half import HalfPairLoops
-from .layout_wcsph import WcsphPairLoops
 from .neighbours import NeighbourGrid
-from .params import GRAVITY, SolverParams
+from .params import SolverParams
 from .particles import FROZEN, IN_CUP, INACTIVE, REDUCE_COLUMNS, SPILLED, ParticleFields
 from .pose import as_pose_array, quat_to_matrix
 from .substep import SubstepLoops
 
-__all__ = ["PBFFluid"]
+__all__ = ["LiquidSolver"]
 
 # A cup counts as still (for ``sleep_after``) within these of the pose where it came to rest.
 SLEEP_DISTANCE = 1e-4  # m
 SLEEP_ANGLE = 2e-3  # rad; above float32 quaternion noise
-PAIR_LOOPS = ("auto", "half", "full")
-SCHEMES = ("pbf", "wcsph")
-DENSITY_MODES = ("continuity", "summation")
-# Monaghan's alpha per WCSPH density mode: summation's surface layer needs more to settle.
-DEFAULT_ARTIFICIAL_VISCOSITY = {"continuity": 0.02, "summation": 0.04}
-# XSPH per substep: PBF needs it against its projection jitter; WCSPH's artificial viscosity
-# does that job, and XSPH at its ~4x more substeps would double the slosh damping.
-DEFAULT_XSPH = {"pbf": 0.01, "wcsph": 0.0}
-# Kernel radius h / spacing per scheme. WCSPH's slosh damping is the particle disorder's
-# shear dissipation, which a wider kernel smooths: 2.4 brings the first mode's damping ratio in
-# a 3.5 / 7 cm cylinder from 0.054 to 0.047, at more pairs per particle; 2.8 boils over
-# (``docs/liquid.md``). PBF's kernel stays at Macklin & Mueller's 2.
-DEFAULT_SMOOTHING_RATIO = {"pbf": 2.0, "wcsph": 2.4}
-DEFAULT_DENSITY_DIFFUSION = 0.1  # delta of "continuity", times the kernel radius
-WATER_VISCOSITY = 1.0e-6  # m^2/s, kinematic, water at 20 C
+# Host arrays a scheme adds to ``reset`` (``LiquidSolver._reset_begin``); None: none.
+ResetExtra = dict[str, NDArray] | None
 
 
 def _to_numpy(x: Any) -> NDArray[np.float64]:
@@ -103,194 +90,116 @@ def _cavity_list(cavity: CupCavity | Sequence[CupCavity], n: int,
     return cavities
 
 
-class PBFFluid:
-    """Batched PBF liquid in one cup per environment.
+class LiquidSolver:
+    """Batched particle liquid in one cup per environment (subclassed once per scheme).
 
     Args:
         cavity: a :class:`CupCavity`, or a list of ``num_envs`` cavities (one cup per env).
         num_envs: number of independent environments.
-        fill_height: liquid height above the inner floor (m) used by :meth:`reset`.
-        particle_spacing: rest spacing s (m); particle mass = 1000 kg/m^3 * s^3.
+        fill_height: liquid height above the inner floor (m) used by :meth:`reset`, float or
+            (num_envs,).
+        particle_spacing: rest spacing s (m); None: the config's (0.005 by default).
         device: "cpu" or "cuda".
         cavity_offset: z of the inner floor in the cup body frame (m), float or (num_envs,).
             The body-frame origin is the outer bottom, so this is also the base thickness
             (when it is <= 0 the base is taken as ``wall_thickness`` thick).
-        solver_iterations: PBF Jacobi iterations per substep.
-        scheme: "pbf" (default): Macklin & Mueller's position-based fluid. "wcsph": weakly
-            compressible SPH, the pressure a force from p = rho_0 c^2 (rho / rho_0 - 1)
-            (``layout_wcsph.py``), about 2x the cost at c = 5 m/s, with far less numerical
-            slosh damping (``docs/liquid.md``); CPU ("half" pair loops) only. Its substep is
-            also capped by the acoustic CFL condition 0.4 h / c.
-        sound_speed: c (m/s) of the "wcsph" equation of state; the hydrostatic compression at
-            depth d is g d / c^2 (2.7% at 7 cm for the default 5 m/s).
-        viscosity: the liquid's kinematic viscosity nu (m^2/s; default water's, 1e-6). The
-            "wcsph" scheme applies it as Morris et al.'s (1997) laminar term,
-            a_i = 2 nu sum_j (m_j / rho_j) (x_ij . grad W_ij) / (|x_ij|^2 + eta^2) v_ij, with a
-            free-slip wall, and caps its substep at 0.125 (h / 2)^2 / nu. At the default
-            spacing water's nu is far below the numerical dissipation (``artificial_viscosity``
-            adds about 1e-4 m^2/s). The term is consistent in the bulk only: within a kernel
-            radius of a wall or the surface the cut kernel misstates it, so more viscous
-            liquids are not yet quantitative (``docs/liquid.md``). "pbf" has no physical
-            viscosity (its XSPH is numerical) and takes water's value only.
-        artificial_viscosity: Monaghan's alpha of the "wcsph" scheme: a numerical stabiliser,
-            not the liquid's viscosity (the kinematic viscosity it adds is about alpha c h / 10,
-            h the kernel radius). None: 0.02 with density_mode "continuity", 0.04 with
-            "summation" (whose liquid does not settle below ~0.03).
-        density_mode: how each particle's density is found. "continuity" ("wcsph" only; the
-            default with it): integrated from the velocity divergence with delta-SPH density
-            diffusion (``layout_wcsph.py``), so the surface keeps rest density and the liquid
-            below it its hydrostatic head. "summation" (the default with "pbf"): the kernel
-            sum over the neighbours, which falls short within a kernel radius of the free
-            surface, so under WCSPH that layer carries no pressure and holds liquid back at
-            a lip (``docs/liquid.md``).
-        density_diffusion: delta of the "continuity" density diffusion (dimensionless; None:
-            0.1). It multiplies the kernel radius h, twice the smoothing length that the
-            delta-SPH papers multiply, so 0.1 here is their 0.2. Only with "continuity".
-        max_substep_dt: cap on the substep (s); keeps gravity compression per substep small.
-        smoothing_ratio: kernel radius h / s; None: 2 with scheme "pbf", 2.4 with "wcsph"
-            (``DEFAULT_SMOOTHING_RATIO``).
-        xsph_viscosity: XSPH coefficient c (dimensionless, weights normalised to sum ~1);
-            None: 0.01 with scheme "pbf", 0 with "wcsph" (``DEFAULT_XSPH``).
-        vorticity_epsilon: vorticity confinement strength (m/s), 0 = off (default). Each
-            liquid particle is accelerated by epsilon * (N x omega), omega the SPH curl of the
-            velocity and N the unit gradient of |omega| (Macklin & Mueller 2013, eq. 15-16),
-            which returns rotation lost to XSPH and the solver's damping. Off by default: the
-            task's transports are slow and the term adds energy; one extra neighbour loop.
-        relaxation: constraint-force-mixing epsilon as a fraction of the rest-lattice
-            sum |grad C|^2 (scale free, so the same value works at any spacing).
-        scorr_k, scorr_dq, scorr_n: tensile-instability term of Macklin & Mueller, scaled by the
-            rest-lattice lambda scale (see module docs); dq is a fraction of h.
-        capacity_fill_height: fill height used to size the per-env particle capacity P
+        capacity_fill_height: fill height (m) used to size the per-env particle capacity P
             (defaults to ``fill_height``); reset() with a higher fill needs this.
-        max_substeps: upper bound on substeps per :meth:`step`. The substep caps above
-            (``max_substep_dt``, and for "wcsph" the acoustic and viscous limits) hold only
-            for steps up to max_substeps times the capped substep; a longer step is split
-            into max_substeps substeps whatever their length.
-        rest_speed, rest_substeps: spilled particles slower than ``rest_speed`` (m/s) for
-            ``rest_substeps`` consecutive substeps are frozen.
-        max_boxes: capacity of obstacle boxes per env.
-        particle_capacity, profile_capacity: particles per env and inner-profile points to
-            reserve, so :meth:`set_cavities` can later swap in bigger cups without
-            reallocating fields (which would recompile every kernel).
-        pair_loops: how the neighbour sums run. "half" (CPU only): one thread walks the
-            particles in order and evaluates each pair once, adding its term to both particles
-            (the sums are symmetric or antisymmetric in i, j), so no loop is handed to the
-            thread pool.  "full": every particle sums over all its neighbours in parallel
-            loops, each pair evaluated twice (the GPU way).  "auto" (default) picks "half" on
-            CPU and "full" on CUDA.  Both give the same physics up to float rounding.
-        sleep_after: seconds (None: never). Once every cup has stood still (pose unchanged
-            within ``SLEEP_DISTANCE`` and ``SLEEP_ANGLE``) for this long and no spilled particle
-            is still moving, :meth:`step` holds the liquid as it is instead of integrating it:
-            a settled liquid in a still cup is at rest, and what the solver would add is its
-            numerical jitter (surface particles at several cm/s). Any cup motion wakes it at
-            once. The physics engines' sleeping of resting bodies, applied to the liquid.
+        config: the scheme's settings (its ``config_class``; None: its defaults).
+        **overrides: fields of the config to replace, e.g. ``solver_iterations=4``; a name
+            the config does not have is a ValueError that lists the valid ones.
+
+    Attributes ``config`` (the validated config), ``params`` (the derived constants),
+    ``max_substep_dt`` (the substep cap in force, s) and ``last_num_substeps`` describe the
+    solver; ``sleep_after`` may be changed between steps.
     """
+
+    scheme: ClassVar[str] = ""
+    config_class: ClassVar[type[LiquidConfig]] = LiquidConfig
 
     def __init__(
         self,
         cavity: CupCavity | Sequence[CupCavity],
         num_envs: int = 1,
-        fill_height: float = 0.06,
-        particle_spacing: float = 0.005,
+        fill_height: float | ArrayLike = 0.06,
+        particle_spacing: float | None = None,
         device: str = "cpu",
         cavity_offset: float | ArrayLike = 0.0,
         *,
-        solver_iterations: int = 3,
-        scheme: str = "pbf",
-        sound_speed: float = 5.0,
-        artificial_viscosity: float | None = None,
-        viscosity: float = WATER_VISCOSITY,
-        density_mode: str | None = None,
-        density_diffusion: float | None = None,
-        max_substep_dt: float = 1.0 / 300.0,
-        smoothing_ratio: float | None = None,
-        xsph_viscosity: float | None = None,
-        vorticity_epsilon: float = 0.0,
-        relaxation: float = 0.05,
-        scorr_k: float = 0.1,
-        scorr_dq: float = 0.2,
-        scorr_n: int = 4,
-        capacity_fill_height: float | None = None,
-        max_substeps: int = 64,
-        rest_speed: float = 0.03,
-        rest_substeps: int = 30,
-        max_boxes: int = 8,
-        particle_capacity: int = 0,
-        profile_capacity: int = 0,
-        pair_loops: str = "auto",
-        sleep_after: float | None = None,
+        capacity_fill_height: float | ArrayLike | None = None,
+        config: LiquidConfig | None = None,
+        **overrides: Any,
     ) -> None:
+        if "scheme" in overrides:
+            raise ValueError(f"{type(self).__name__} is the {self.scheme!r} scheme; choose a "
+                             "scheme with fluid.Liquid(..., scheme=...)")
+        if particle_spacing is not None:
+            overrides["particle_spacing"] = particle_spacing
+        cfg = self.config_class.with_overrides(config, **overrides)
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
-        E = int(num_envs)
-        s = float(particle_spacing)
-        if not math.isfinite(s) or s <= 0:
-            raise ValueError(f"particle_spacing must be finite and > 0 (m), got {s}")
-        cavities = _cavity_list(cavity, E, s)
-        if scheme not in SCHEMES:
-            raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
-        if xsph_viscosity is None:
-            xsph_viscosity = DEFAULT_XSPH[scheme]
-        if smoothing_ratio is None:
-            smoothing_ratio = DEFAULT_SMOOTHING_RATIO[scheme]
-        if density_mode is None:
-            # PBF projects positions onto the summed density.
-            density_mode = "continuity" if scheme == "wcsph" else "summation"
-        if density_mode not in DENSITY_MODES:
-            raise ValueError(f"density_mode must be one of {DENSITY_MODES}, got {density_mode!r}")
-        if density_mode == "continuity" and scheme != "wcsph":
-            raise ValueError('density_mode="continuity" needs scheme="wcsph"; "pbf" projects '
-                             "onto the summed density")
-        if artificial_viscosity is None:
-            artificial_viscosity = DEFAULT_ARTIFICIAL_VISCOSITY[density_mode]
-        if density_diffusion is None:
-            density_diffusion = DEFAULT_DENSITY_DIFFUSION
-        elif density_mode != "continuity":
-            raise ValueError('density_diffusion is a setting of density_mode="continuity"; got '
-                             f"density_mode={density_mode!r}")
-        if not (math.isfinite(density_diffusion) and density_diffusion >= 0):
-            raise ValueError(f"density_diffusion must be finite and >= 0, got {density_diffusion}")
-        if not (math.isfinite(viscosity) and viscosity >= 0):
-            raise ValueError(f"viscosity must be a finite kinematic viscosity >= 0 (m^2/s), "
-                             f"got {viscosity}")
-        if scheme == "pbf" and viscosity != WATER_VISCOSITY:
-            raise ValueError(f'viscosity is modelled by scheme="wcsph"; with "pbf" the valid '
-                             f"value is water's {WATER_VISCOSITY} m^2/s, got {viscosity}")
-        if not (sound_speed > 0 and artificial_viscosity >= 0):
-            raise ValueError("sound_speed must be > 0 (m/s) and artificial_viscosity >= 0")
-        if solver_iterations < 1 or max_substeps < 1 or max_substep_dt <= 0:
-            raise ValueError("solver_iterations, max_substeps must be >= 1; max_substep_dt > 0")
-        if smoothing_ratio < 1.2 or smoothing_ratio > 3.0:
-            raise ValueError("smoothing_ratio must be in [1.2, 3.0]")
-        if pair_loops not in PAIR_LOOPS:
-            raise ValueError(f"pair_loops must be one of {PAIR_LOOPS}, got {pair_loops!r}")
-        if not math.isfinite(vorticity_epsilon) or vorticity_epsilon < 0:
-            raise ValueError(f"vorticity_epsilon must be finite and >= 0 (m/s), got "
-                             f"{vorticity_epsilon}")
-        if sleep_after is not None and not (math.isfinite(sleep_after) and sleep_after >= 0):
-            raise ValueError(f"sleep_after must be None or a finite number of seconds >= 0, "
-                             f"got {sleep_after}")
+        self.config = cfg
+        self.num_envs = int(num_envs)
+        self.spacing = float(cfg.particle_spacing)
+        self.cavities = _cavity_list(cavity, self.num_envs, self.spacing)
         self.arch = ensure_taichi(device)
+        self.device = device
+        self.pair_loops = self._resolve_pair_loops(cfg.pair_loops)
+        self.half = self.pair_loops == "half"
+        self.max_substep_dt = self._substep_cap()
+        self.max_substeps = int(cfg.max_substeps)
+        self.sleep_after = None if cfg.sleep_after is None else float(cfg.sleep_after)
+        self._size_envs(fill_height, cavity_offset, capacity_fill_height)
+        self._build_parts()
+        self._init_host_state()
+
+    # ================================================================== scheme hooks
+    def _layout(self) -> type[SubstepLoops]:
+        """The pair-loop layout that runs this scheme's substeps."""
+        raise NotImplementedError(f"{type(self).__name__} names no pair-loop layout")
+
+    def _substep_cap(self) -> float:
+        """The longest substep (s) the scheme's time-step rule allows."""
+        return float(self.config.max_substep_dt)
+
+    def _reset_begin(self, first: bool) -> ResetExtra:
+        """Host copies of the scheme's own per-particle state before a reset."""
+        return None
+
+    def _reset_env(self, extra: ResetExtra, e: int, body: NDArray[np.float64],
+                   fill: float) -> None:
+        """Start env ``e``'s own state for a fill at ``body`` (particles, cup body frame)."""
+
+    def _reset_end(self, extra: ResetExtra, envs: NDArray[np.int64]) -> None:
+        """Upload what ``_reset_env`` wrote."""
+
+    def _before_substeps(self, poses: NDArray[np.float64], dt: float) -> None:
+        """Called once per integrated step, before its substeps (``poses`` as stored)."""
+
+    def _held_step(self) -> None:
+        """Called for a step that ``sleep_after`` holds."""
+
+    def _extra_state(self) -> dict[str, NDArray]:
+        return {}
+
+    def _extra_state_shapes(self) -> dict[str, tuple[int, ...]]:
+        return {}
+
+    def _load_extra_state(self, arrs: dict[str, NDArray]) -> None:
+        """Restore what ``_extra_state`` saved (``arrs`` checked against its shapes)."""
+
+    # ================================================================== construction
+    def _resolve_pair_loops(self, pair_loops: str) -> str:
         if pair_loops == "auto":
             pair_loops = "half" if self.arch == ti.cpu else "full"
         if pair_loops == "half" and self.arch != ti.cpu:
             raise ValueError('pair_loops="half" runs on one CPU thread; use "full" or "auto" '
-                             f"with device={device!r}")
-        if scheme == "wcsph" and pair_loops != "half":
-            raise ValueError('scheme="wcsph" runs on the "half" pair loops (CPU) only; use '
-                             f'scheme="pbf" with pair_loops={pair_loops!r}')
-        self.pair_loops = pair_loops
-        self.half = pair_loops == "half"
-        self.device = device
-        self.num_envs = E
-        self.cavities = cavities
-        self.spacing = s
-        # WCSPH is explicit: its substep obeys the acoustic CFL condition dt <= 0.4 h / c and
-        # the viscous one dt <= 0.125 (h / 2)^2 / nu (Morris et al. 1997, smoothing length h / 2).
-        self.max_substep_dt = float(max_substep_dt) if scheme == "pbf" else min(
-            float(max_substep_dt), 0.4 * smoothing_ratio * s / sound_speed,
-            0.125 * (0.5 * smoothing_ratio * s) ** 2 / viscosity if viscosity > 0 else math.inf)
-        self.max_substeps = int(max_substeps)
+                             f"with device={self.device!r}")
+        return pair_loops
+
+    def _size_envs(self, fill_height: float | ArrayLike, cavity_offset: float | ArrayLike,
+                   capacity_fill_height: float | ArrayLike | None) -> None:
+        E, cavities = self.num_envs, self.cavities
         self.fill_height = _per_env(fill_height, E, "fill_height")
         self._check_fill(self.fill_height, range(E))
         cap_fill = self.fill_height if capacity_fill_height is None else _per_env(
@@ -300,52 +209,39 @@ class PBFFluid:
         self.base_thickness = base_thickness(cavities, self.cavity_offset)
         self._reach = cup_reach(cavities, self.cavity_offset)
         self.rest_density = 1000.0  # kg/m^3 (water)
-        self.P = max(int(particle_capacity),
-                     max(len(c.lattice_fill(f, s)) for c, f in zip(cavities, cap_fill)))
+        self.P = max(int(self.config.particle_capacity),
+                     max(len(c.lattice_fill(f, self.spacing)) for c, f in zip(cavities, cap_fill)))
         self.N = E * self.P
-        self.scorr_n = int(scorr_n)
-        self.sleep_after = None if sleep_after is None else float(sleep_after)
-        self.integrates_density = density_mode == "continuity"
-        self.sound_speed = float(sound_speed)
-        self._cup_velocity = np.zeros((E, 3), np.float64)  # m/s over the last step
 
-        # ------------------------------------------------------------ the solver's parts
-        prm = SolverParams.build(
-            num_envs=E, particles_per_env=self.P, spacing=s, smoothing_ratio=smoothing_ratio,
-            solver_iterations=solver_iterations, max_substeps=max_substeps,
-            scheme=scheme, sound_speed=sound_speed, artificial_viscosity=artificial_viscosity,
-            viscosity=viscosity if scheme == "wcsph" else 0.0, density_mode=density_mode,
-            density_diffusion=density_diffusion,
-            pair_loops=pair_loops, is_cpu=self.arch == ti.cpu, rest_density=self.rest_density,
-            relaxation=relaxation, scorr_k=scorr_k, scorr_dq=scorr_dq,
-            xsph_viscosity=xsph_viscosity, vorticity_epsilon=vorticity_epsilon,
-            rest_speed=rest_speed, rest_substeps=rest_substeps, max_boxes=max_boxes)
+    def _build_parts(self) -> None:
+        E = self.num_envs
+        prm = SolverParams.build(self.config, num_envs=E, particles_per_env=self.P,
+                                 pair_loops=self.pair_loops, is_cpu=self.arch == ti.cpu,
+                                 rest_density=self.rest_density)
         self.params = prm
         self.h = prm.h
-        self.iters = prm.solver_iterations
         self.particle_mass = prm.particle_mass
         self.vorticity = prm.vorticity
         self.max_boxes = prm.max_boxes
         self._s0, self._g0 = prm.lattice_sum, prm.lattice_grad2
         # Every field is allocated before the first upload (one Taichi field tree).
         self.particles = ParticleFields(prm)
-        self.geometry = CupGeometry(prm, *profile_capacities(cavities, profile_capacity))
+        self.geometry = CupGeometry(prm, *profile_capacities(self.cavities,
+                                                             self.config.profile_capacity))
         self.constraints = PBFConstraints(prm, self.particles, self.geometry)
         self.grid = NeighbourGrid(prm, self.particles, self.geometry)
-        layout = HalfPairLoops if self.half else FullPairLoops
-        if scheme == "wcsph":
-            layout = WcsphPairLoops
-        self.loops: SubstepLoops = layout(prm, self.particles, self.geometry, self.grid,
-                                          self.constraints)
+        self.loops: SubstepLoops = self._layout()(prm, self.particles, self.geometry, self.grid,
+                                                  self.constraints)
         self.pos, self.vel = self.particles.pos, self.particles.vel
         self.state, self.omega = self.particles.state, self.particles.omega
 
-        self.geometry.upload_cavities(cavities, self.cavity_offset, self.base_thickness)
+        self.geometry.upload_cavities(self.cavities, self.cavity_offset, self.base_thickness)
         self.constraints.upload_wall_tables(
-            *wall_tables(s, prm.h, prm.lattice_sum, prm.wall_table_size))
+            *wall_tables(self.spacing, prm.h, prm.lattice_sum, prm.wall_table_size))
         self.geometry.upload_obstacles(np.zeros((E, 0, 6)), np.full(E, -1e3))  # none yet
 
-        # ------------------------------------------------------------ host-side state
+    def _init_host_state(self) -> None:
+        E = self.num_envs
         self._out = np.zeros((E, REDUCE_COLUMNS), np.float32)  # ParticleFields.reduce
         self._prev_pose: NDArray[np.float32] | None = None
         self._vmax = 0.0
@@ -397,7 +293,7 @@ class PBFFluid:
         fill_height: float | ArrayLike | None = None,
     ) -> None:
         """Refill the selected envs to ``fill_height`` at rest in cups at ``cup_poses``."""
-        E, P = self.num_envs, self.P
+        E = self.num_envs
         if env_idx is None:
             envs = np.arange(E)
         else:
@@ -413,58 +309,28 @@ class PBFFluid:
             fills = _per_env(fill_height, len(envs), "fill_height")
         self._check_fill(fills, envs)
         pt = self.particles
-        if self._prev_pose is None:
+        first = self._prev_pose is None
+        if first:
             if env_idx is not None and len(envs) != E:
                 raise ValueError("the first reset() must cover all envs (env_idx=None)")
             self._prev_pose = np.zeros((E, 7), np.float32)
-            pos = np.zeros((self.N, 3), np.float32)
-            vel = np.zeros((self.N, 3), np.float32)
-            state = np.zeros(self.N, np.int32)
-            rest = np.zeros(self.N, np.int32)
-            density = np.ones(self.N, np.float32)
+            host = {"pos": np.zeros((self.N, 3), np.float32),
+                    "vel": np.zeros((self.N, 3), np.float32),
+                    "state": np.zeros(self.N, np.int32), "rest": np.zeros(self.N, np.int32)}
         else:
-            pos, vel = pt.pos.to_numpy(), pt.vel.to_numpy()
-            state, rest = pt.state.to_numpy(), pt.rest_count.to_numpy()
-            density = pt.density.to_numpy() if self.integrates_density else None
+            host = {"pos": pt.pos.to_numpy(), "vel": pt.vel.to_numpy(),
+                    "state": pt.state.to_numpy(), "rest": pt.rest_count.to_numpy()}
+        extra = self._reset_begin(first)
         pose32 = poses.astype(np.float32)
         for k, e in enumerate(envs):
-            c = self.cavities[e]
-            local = c.lattice_fill(float(fills[k]), self.spacing, seed=int(e))
-            if len(local) > P:
-                raise ValueError(
-                    f"fill_height={fills[k]} m needs {len(local)} particles in env {e} but the "
-                    f"capacity is {P}; pass capacity_fill_height to the constructor"
-                )
-            local = local.copy()
-            local[:, 2] += self.cavity_offset[e]
-            rot = quat_to_matrix(pose32[k, 3:].astype(np.float64))
-            world = local @ rot.T + pose32[k, :3].astype(np.float64)
-            sl = slice(e * P, (e + 1) * P)
-            pos[sl] = 0.0
-            vel[sl] = 0.0
-            state[sl] = INACTIVE
-            rest[sl] = 0
-            pos[e * P: e * P + len(local)] = world
-            state[e * P: e * P + len(local)] = IN_CUP
-            if self.integrates_density:
-                self._cup_velocity[e] = 0.0
-                # At rest: rest density plus the hydrostatic compression g depth / c^2.
-                depth = np.maximum(float(fills[k]) - local[:, 2] + self.cavity_offset[e], 0.0)
-                density[sl] = 1.0
-                density[e * P: e * P + len(local)] = 1.0 + GRAVITY * depth / self.sound_speed**2
+            body = self._fill_env(host, int(e), float(fills[k]), pose32[k])
+            self._reset_env(extra, int(e), body, float(fills[k]))
             self._prev_pose[e] = pose32[k]
-        pt.pos.from_numpy(pos)
-        pt.vel.from_numpy(vel)
-        pt.state.from_numpy(state)
-        pt.rest_count.from_numpy(rest)
-        if self.integrates_density:
-            pt.density.from_numpy(density)
-            wall_psi = pt.wall_psi.to_numpy()
-            for e in envs:
-                # The hydrostatic start stands for the whole density; the wall's part at the
-                # first substep is only recorded, so later changes of it are tracked.
-                wall_psi[e * P: (e + 1) * P] = -1.0
-            pt.wall_psi.from_numpy(wall_psi)
+        pt.pos.from_numpy(host["pos"])
+        pt.vel.from_numpy(host["vel"])
+        pt.state.from_numpy(host["state"])
+        pt.rest_count.from_numpy(host["rest"])
+        self._reset_end(extra, envs)
         self._force_rebuild(envs)
         pt.reduce(self._out)
         wrench = self._wrench.copy()
@@ -472,6 +338,31 @@ class PBFFluid:
         wrench[envs] = 0.0
         self._wrench = wrench
         self._still_pose, self._still_time = None, 0.0  # a refilled liquid starts awake
+
+    def _fill_env(self, host: dict[str, NDArray], e: int, fill: float,
+                  pose: NDArray[np.float32]) -> NDArray[np.float64]:
+        """Write env ``e``'s resting fill at ``pose`` into the host arrays; return the
+        particles' positions in the cup body frame."""
+        P = self.P
+        local = self.cavities[e].lattice_fill(fill, self.spacing, seed=e)
+        if len(local) > P:
+            raise ValueError(
+                f"fill_height={fill} m needs {len(local)} particles in env {e} but the "
+                f"capacity is {P}; pass capacity_fill_height to the constructor"
+            )
+        local = local.copy()
+        local[:, 2] += self.cavity_offset[e]
+        rot = quat_to_matrix(pose[3:].astype(np.float64))
+        world = local @ rot.T + pose[:3].astype(np.float64)
+        pos, vel, state, rest = host["pos"], host["vel"], host["state"], host["rest"]
+        sl = slice(e * P, (e + 1) * P)
+        pos[sl] = 0.0
+        vel[sl] = 0.0
+        state[sl] = INACTIVE
+        rest[sl] = 0
+        pos[e * P: e * P + len(local)] = world
+        state[e * P: e * P + len(local)] = IN_CUP
+        return local
 
     def _num_substeps(self, poses: NDArray[np.float64], dt: float) -> int:
         prev = self._prev_pose.astype(np.float64)
@@ -491,29 +382,20 @@ class PBFFluid:
     def step(self, cup_poses: Any, dt: float) -> None:
         """Advance ``dt`` seconds while the cup moves from the previous pose to ``cup_poses``."""
         if self._prev_pose is None:
-            raise RuntimeError("PBFFluid.step() called before reset()")
+            raise RuntimeError(f"{type(self).__name__}.step() called before reset()")
         dt = float(dt)
         if not math.isfinite(dt) or dt <= 0:
             raise ValueError(f"dt must be a finite positive number of seconds, got {dt}")
         poses = self._poses(cup_poses, self.num_envs).astype(np.float32).astype(np.float64)
         if self._sleeps(poses, dt):
             self.last_num_substeps = 0
-            if self.integrates_density:
-                self._cup_velocity[:] = np.nan  # a held step: no acceleration across it
+            self._held_step()
             return
         n = self._num_substeps(poses, dt)
         self.last_num_substeps = n
         pose_mats = substep_pose_matrices(self._prev_pose.astype(np.float64), poses, n,
                                           self.max_substeps)
-        if self.integrates_density:
-            velocity = (poses[:, :3] - self._prev_pose[:, :3].astype(np.float64)) / dt
-            acceleration = np.nan_to_num((velocity - self._cup_velocity) / dt)
-            # Past g the liquid is not near rest in its cup; the diffusion's reference stays
-            # bounded when a cup is jerked.
-            norm = np.linalg.norm(acceleration, axis=1, keepdims=True)
-            acceleration *= np.minimum(1.0, GRAVITY / np.maximum(norm, 1e-12))
-            self.loops.set_cup_acceleration(acceleration)
-            self._cup_velocity = velocity.astype(np.float32).astype(np.float64)  # as stored
+        self._before_substeps(poses, dt)
         self.loops.run_step(pose_mats, n, dt / n, self._out)
         self._collect(dt)
         self._prev_pose = poses.astype(np.float32)
@@ -626,10 +508,7 @@ class PBFFluid:
             "still_pose": (self._prev_pose if self._still_pose is None
                            else self._still_pose).astype(np.float32),
         }
-        if self.integrates_density:
-            state["density"] = pt.density.to_numpy().reshape(E, P)
-            state["wall_psi"] = pt.wall_psi.to_numpy().reshape(E, P)
-            state["cup_velocity"] = self._cup_velocity.astype(np.float32)
+        state |= self._extra_state()
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -638,8 +517,7 @@ class PBFFluid:
                   "spilled": (E, P), "frozen": (E, P), "rest_steps": (E, P),
                   "prev_pose": (E, 7), "max_speed": (1,), "wrench": (E, 6),
                   "still_time": (1,), "still_pose": (E, 7)}
-        if self.integrates_density:
-            shapes |= {"density": (E, P), "wall_psi": (E, P), "cup_velocity": (E, 3)}
+        shapes |= self._extra_state_shapes()
         arrs: dict[str, NDArray] = {}
         for k, shp in shapes.items():
             if k not in state:
@@ -661,10 +539,7 @@ class PBFFluid:
         pt.vel.from_numpy(arrs["velocities"].astype(np.float32).reshape(-1, 3))
         pt.state.from_numpy(st.reshape(-1))
         pt.rest_count.from_numpy(arrs["rest_steps"].astype(np.int32).reshape(-1))
-        if self.integrates_density:
-            pt.density.from_numpy(arrs["density"].astype(np.float32).reshape(-1))
-            pt.wall_psi.from_numpy(arrs["wall_psi"].astype(np.float32).reshape(-1))
-            self._cup_velocity = arrs["cup_velocity"].astype(np.float64)
+        self._load_extra_state(arrs)
         self._prev_pose = arrs["prev_pose"].astype(np.float32)
         self._force_rebuild()
         pt.reduce(self._out)

@@ -1,4 +1,4 @@
-"""Checks of a liquid against linear sloshing theory, through the public ``PBFFluid`` API.
+"""Checks of a liquid against linear sloshing theory, through the solvers' public API.
 
 An upright cylinder of inner radius R filled to depth d:
 
@@ -32,10 +32,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .cavity import CupCavity
-from .solver import PBFFluid
+from .solver import LiquidSolver
 
 GRAVITY = 9.81  # m/s^2
-# Short names of ``PBFFluid`` arguments in ``solver_options``.
+# Short names of ``fluid.Liquid`` arguments in ``solver_options``.
 OPTION_ALIASES = {"substep": "max_substep_dt", "xsph": "xsph_viscosity",
                   "iterations": "solver_iterations", "density": "density_mode",
                   "delta": "density_diffusion"}
@@ -44,8 +44,9 @@ _TEXT_OPTIONS = ("scheme", "density_mode", "pair_loops")
 
 
 def solver_options(text: str) -> dict[str, Any]:
-    """``PBFFluid`` keyword arguments from ``base`` (none) or ``key=value[,key=value]``,
-    with the short names of ``OPTION_ALIASES`` (e.g. ``scheme=wcsph,density=continuity``)."""
+    """``fluid.Liquid`` keyword arguments (``scheme`` and config fields) from ``base`` (none)
+    or ``key=value[,key=value]``, with the short names of ``OPTION_ALIASES`` (e.g.
+    ``scheme=wcsph,density=continuity``)."""
     options: dict[str, Any] = {}
     if text == "base":
         return options
@@ -95,7 +96,7 @@ def viscous_damping_ratio(radius: float, depth: float, viscosity: float) -> floa
     return viscosity * (free_surface + side) / (4.0 * kinetic) / omega
 
 
-def swirl_decay(sim: PBFFluid, radius: float, swirl: float = 2.0, seconds: float = 0.4,
+def swirl_decay(sim: LiquidSolver, radius: float, swirl: float = 2.0, seconds: float = 0.4,
                 dt: float = 0.005) -> float:
     """Decay rate (1/s) of the swirl v_theta = ``swirl`` r cos(pi z / d) (z above the floor,
     d the liquid's depth) started in env 0's settled liquid (cup at the origin, upright): the
@@ -152,7 +153,7 @@ def _pose(x: float = 0.0) -> NDArray[np.float64]:
     return np.array([[x, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
 
 
-def settle(sim: PBFFluid, seconds: float, dt: float = 0.005,
+def settle(sim: LiquidSolver, seconds: float, dt: float = 0.005,
            fill_height: float | None = None) -> None:
     """Refill env 0 (to ``fill_height``, default the solver's) with its cup upright at the
     origin and let the liquid come to rest for ``seconds``: the start of every check here."""
@@ -162,7 +163,7 @@ def settle(sim: PBFFluid, seconds: float, dt: float = 0.005,
         sim.step(rest, dt)
 
 
-def depth(sim: PBFFluid, radius: float) -> float:
+def depth(sim: LiquidSolver, radius: float) -> float:
     """Liquid depth (m) of env 0 from its particle count, as if at rest in a cylinder."""
     return float(sim.num_active()[0]) * sim.spacing**3 / (math.pi * radius**2)
 
@@ -184,7 +185,7 @@ class Decay:
                 and self.damping_ratio > 0)
 
 
-def free_decay(sim: PBFFluid, radius: float, amplitude: float = 0.005,
+def free_decay(sim: LiquidSolver, radius: float, amplitude: float = 0.005,
                seconds: float = 2.0, dt: float = 0.005) -> Decay:
     """Ring-down of the first mode of env 0 (cup at the origin, upright, settled): the cup
     moves ``amplitude`` metres along x over 0.1 s (half cosine) and stops.  The solver's state
@@ -237,7 +238,7 @@ def column_slope(x_local: NDArray, radius: float, spacing: float) -> float:
     return float(np.polyfit(centres, heights, 1)[0])
 
 
-def steady_tilt(sim: PBFFluid, radius: float, acceleration: float = 2.0,
+def steady_tilt(sim: LiquidSolver, radius: float, acceleration: float = 2.0,
                 dt: float = 0.005) -> tuple[float, float]:
     """(surface tilt in degrees, mean x force of the liquid on the cup in N) of env 0 under a
     horizontal acceleration ramped in over 0.3 s, averaged over 0.9-1.5 s.  The solver's
@@ -311,7 +312,7 @@ def spill_onset_deg(cavity: CupCavity, fill: float) -> float:
     return math.degrees(lo)
 
 
-def static_tilt_spill(sim: PBFFluid, tilt_deg: float, ramp_seconds: float = 1.5,
+def static_tilt_spill(sim: LiquidSolver, tilt_deg: float, ramp_seconds: float = 1.5,
                       hold_seconds: float = 1.5, dt: float = 0.005) -> float:
     """Spilled fraction of env 0 after its cup (upright at the origin, settled) is tilted
     about y by ``tilt_deg`` along a smooth ramp and held there."""

@@ -27,8 +27,8 @@ def test_invalid_arguments(cup_sim: fluid.PBFFluid) -> None:
     with pytest.raises(ValueError):
         fluid.CupCavity.cylinder(-1.0, 0.1)
     with pytest.raises(ValueError, match="kinematic viscosity >= 0"):
-        fluid.PBFFluid(cav, fill_height=0.05, particle_spacing=SPACING, scheme="wcsph",
-                       viscosity=-1e-6)
+        fluid.Liquid(cav, fill_height=0.05, particle_spacing=SPACING, scheme="wcsph",
+                     viscosity=-1e-6)
     with pytest.raises(ValueError, match="with \"pbf\" the valid value is water's 1e-06"):
         fluid.PBFFluid(cav, fill_height=0.05, particle_spacing=SPACING, viscosity=1e-3)
     cup_sim.reset(pose())
@@ -292,3 +292,20 @@ def test_shared_pair_terms_match_the_numpy_kernels(cup_sim: fluid.PBFFluid) -> N
     np.testing.assert_allclose(out[:, 0], w, rtol=1e-4, atol=1e-7)
     np.testing.assert_allclose(out[:, 1:4], grad, rtol=1e-4, atol=1e-3 * np.abs(grad).max())
     np.testing.assert_allclose(out[:, 4], scorr, rtol=1e-4, atol=1e-6 * np.abs(scorr).max())
+
+
+def test_liquid_builds_the_default_scheme_step_for_step(cup_sim: fluid.PBFFluid,
+                                                        settled_state) -> None:
+    """``fluid.Liquid`` with the constructor's arguments and no scheme is the default scheme's
+    solver, with the same config, and steps bit for bit as that class built directly."""
+    twin = fluid.Liquid(cup_sim.cavities[0], fill_height=float(cup_sim.fill_height[0]),
+                        particle_spacing=SPACING, cavity_offset=cup_sim.cavity_offset)
+    assert type(twin) is fluid.solver_class(fluid.DEFAULT_SCHEME) is fluid.PBFFluid
+    assert twin.config == cup_sim.config == fluid.PBFConfig()
+    for sim in (cup_sim, twin):
+        sim.load_state_dict(settled_state)
+    for k in range(3):
+        for sim in (cup_sim, twin):
+            sim.step(pose(0.004 * (k + 1)), DT)
+        np.testing.assert_array_equal(twin.positions(), cup_sim.positions())
+        np.testing.assert_array_equal(twin.cup_wrench(), cup_sim.cup_wrench())

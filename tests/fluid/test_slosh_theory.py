@@ -31,16 +31,16 @@ def _cavity(radius: float, fill: float) -> fluid.CupCavity:
 
 
 @pytest.fixture(scope="module")
-def wcsph() -> fluid.PBFFluid:
+def wcsph() -> fluid.WCSPHFluid:
     """One solver (one compile) sized for the largest cup; the tests swap cups in."""
     big = _cavity(*CUPS[-1])
     capacity = len(big.lattice_fill(CUPS[-1][1], SPACING))
-    return fluid.PBFFluid(big, num_envs=1, fill_height=CUPS[-1][1], particle_spacing=SPACING,
-                          cavity_offset=0.004, scheme="wcsph", particle_capacity=capacity,
-                          profile_capacity=64)
+    return fluid.WCSPHFluid(big, num_envs=1, fill_height=CUPS[-1][1], particle_spacing=SPACING,
+                            cavity_offset=0.004, particle_capacity=capacity,
+                            profile_capacity=64)
 
 
-def _settle(sim: fluid.PBFFluid, radius: float, fill: float, seconds: float = 1.0,
+def _settle(sim: fluid.WCSPHFluid, radius: float, fill: float, seconds: float = 1.0,
             rim: float | None = None) -> None:
     sim.set_cavities(_cavity(radius, fill) if rim is None else _cavity(radius, rim - 0.05),
                      0.004)
@@ -93,17 +93,39 @@ def test_settles_and_holds_through_a_hard_shake(wcsph) -> None:
 def test_scheme_choices_are_checked() -> None:
     cav = _cavity(0.035, 0.05)
     with pytest.raises(ValueError, match=r"scheme must be one of \('pbf', 'wcsph'\)"):
-        fluid.PBFFluid(cav, fill_height=0.05, scheme="sph")
+        fluid.Liquid(cav, fill_height=0.05, scheme="sph")
     with pytest.raises(ValueError, match='runs on the "half" pair loops'):
-        fluid.PBFFluid(cav, fill_height=0.05, scheme="wcsph", pair_loops="full")
+        fluid.Liquid(cav, fill_height=0.05, scheme="wcsph", pair_loops="full")
     with pytest.raises(ValueError, match=r"density_mode must be one of \('continuity', "
                                          r"'summation'\)"):
-        fluid.PBFFluid(cav, fill_height=0.05, scheme="wcsph", density_mode="sum")
-    with pytest.raises(ValueError, match='density_mode="continuity" needs scheme="wcsph"'):
-        fluid.PBFFluid(cav, fill_height=0.05, density_mode="continuity")
+        fluid.Liquid(cav, fill_height=0.05, scheme="wcsph", density_mode="sum")
+    # PBF projects onto the summed density: its config has no density mode.
+    with pytest.raises(ValueError, match="PBFConfig .* has no field 'density_mode'"):
+        fluid.Liquid(cav, fill_height=0.05, density_mode="continuity")
     with pytest.raises(ValueError, match="density_diffusion is a setting of"):
-        fluid.PBFFluid(cav, fill_height=0.05, scheme="wcsph", density_mode="summation",
-                       density_diffusion=0.2)
+        fluid.Liquid(cav, fill_height=0.05, scheme="wcsph", density_mode="summation",
+                     density_diffusion=0.2)
+
+
+def test_liquid_with_scheme_wcsph_steps_as_the_class(wcsph) -> None:
+    """``fluid.Liquid(..., scheme="wcsph")`` is a ``WCSPHFluid`` with the same config, and the
+    two step bit for bit under a moving cup."""
+    big = _cavity(*CUPS[-1])
+    twin = fluid.Liquid(big, num_envs=1, fill_height=CUPS[-1][1], particle_spacing=SPACING,
+                        cavity_offset=0.004, scheme="wcsph", particle_capacity=wcsph.P,
+                        profile_capacity=64)
+    assert type(twin) is fluid.WCSPHFluid and twin.config == wcsph.config
+    radius, fill = CUPS[1]
+    for sim in (wcsph, twin):
+        sim.set_cavities(_cavity(radius, fill), 0.004)
+        sim.reset(np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]), fill_height=fill)
+    for k in range(5):
+        pose = np.array([[0.01 * math.sin(2 * math.pi * 2 * (k + 1) * DT), 0.0, 0.0,
+                          1.0, 0.0, 0.0, 0.0]])
+        for sim in (wcsph, twin):
+            sim.step(pose, DT)
+    for key, value in wcsph.state_dict().items():
+        np.testing.assert_array_equal(twin.state_dict()[key], value, err_msg=key)
 
 
 def test_integrated_density_starts_hydrostatic_and_resumes_exactly(wcsph) -> None:
@@ -139,12 +161,12 @@ def test_integrated_density_starts_hydrostatic_and_resumes_exactly(wcsph) -> Non
 
 
 @pytest.fixture(scope="module")
-def viscous_wcsph(wcsph) -> fluid.PBFFluid:
+def viscous_wcsph(wcsph) -> fluid.WCSPHFluid:
     """The ``wcsph`` fixture's solver with an oil's viscosity, 1e-3 m^2/s."""
     big = _cavity(*CUPS[-1])
-    return fluid.PBFFluid(big, num_envs=1, fill_height=CUPS[-1][1], particle_spacing=SPACING,
-                          cavity_offset=0.004, scheme="wcsph", particle_capacity=wcsph.P,
-                          profile_capacity=64, viscosity=1.0e-3)
+    return fluid.Liquid(big, num_envs=1, fill_height=CUPS[-1][1], particle_spacing=SPACING,
+                        cavity_offset=0.004, scheme="wcsph", particle_capacity=wcsph.P,
+                        profile_capacity=64, viscosity=1.0e-3)
 
 
 def test_laminar_viscosity_is_the_laplacian_in_the_bulk(wcsph, viscous_wcsph) -> None:

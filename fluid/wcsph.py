@@ -1,0 +1,156 @@
+"""Weakly compressible SPH (Monaghan 1994, 2005), the ``"wcsph"`` scheme: :class:`WCSPHFluid`.
+
+The pressure is a force from a stiff equation of state instead of PBF's position projection,
+so a sloshing liquid keeps far more of its energy (``docs/liquid.md``).  With the normalised
+kernels W~ = W / S0 of ``constraints.py`` (m_j grad W_ij / rho_0 = grad W~_ij) and rho~ =
+rho / rho_0 (``layout_wcsph.py`` has the passes):
+
+* equation of state: p_i / rho_0 = c^2 max(rho~_i - 1, 0) (``sound_speed`` c);
+* momentum: a_i = -sum_j (q_i + q_j + Pi_ij) grad W~_ij - 2 q_i grad Psi~(d_i) + g with
+  q = p / (rho_0 rho~^2), the wall's virtual particles Psi~, and Monaghan's artificial
+  viscosity Pi_ij = -alpha c h (v_ij . x_ij) / (|x_ij|^2 + 0.01 h^2) for approaching pairs
+  (``artificial_viscosity`` alpha);
+* laminar viscosity (Morris, Fox & Zhu 1997): a_i += 2 nu sum_j (x_ij . grad W~_ij) /
+  (|x_ij|^2 + 0.01 h^2) v_ij (``viscosity`` nu; free-slip walls);
+* density (``density_mode``): "summation" rho~_i = sum_j W~_ij + Psi~(d_i), or "continuity"
+  (default) d rho~_i/dt = sum_j v_ij . grad W~_ij plus the delta-SPH diffusion of Molteni &
+  Colagrossi 2009 with Fourtakas et al.'s (2019) hydrostatic correction, delta h c sum_j
+  2 (rho~_j - rho~_i - (rho~H_j - rho~H_i)) x_ji . grad W~_ij / |x_ij|^2
+  (``density_diffusion`` delta; h is the kernel radius, so this delta is half the papers');
+* integration: symplectic Euler, v += dt a(x, v), x += dt v, then the boundary projection as
+  a safety net and XSPH (off by default).
+
+Time-step rule: as PBF's (``fluid.pbf``: n substeps per step from the substep cap, the wall
+travel and the liquid CFL max|v| dt <= s / 2, capped at ``max_substeps``), with the substep
+cap also bounded by the acoustic CFL condition dt <= 0.4 h / c and the viscous one
+dt <= 0.125 (h / 2)^2 / nu (:meth:`WCSPHConfig.substep_cap`); no iterations.  At the defaults
+(s = 5 mm, h = 2.4 s, c = 5 m/s) that is 0.96 ms, about 3.5x PBF's substeps.  CPU only (the
+``"half"`` pair loops).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .configuration_wcsph import WCSPHConfig
+from .layout_wcsph import WcsphPairLoops
+from .params import GRAVITY
+from .solver import LiquidSolver, ResetExtra
+from .substep import SubstepLoops
+
+__all__ = ["WCSPHConfig", "WCSPHFluid"]
+
+
+class WCSPHFluid(LiquidSolver):
+    """Batched WCSPH liquid in one cup per environment (CPU).
+
+    Takes :class:`~fluid.solver.LiquidSolver`'s arguments; the scheme's settings are a
+    :class:`~fluid.configuration_wcsph.WCSPHConfig` (``config=``) or its fields as keyword
+    overrides, e.g. ``WCSPHFluid(cavity, fill_height=0.06, sound_speed=8.0)``.  With
+    ``density_mode="continuity"`` the density is state: :meth:`reset` starts it hydrostatic,
+    rho~ = 1 + g depth / c^2, and :meth:`state_dict` carries it, the wall's part of it and
+    the cups' velocities (which the density diffusion's reference needs).
+    """
+
+    scheme: ClassVar[str] = "wcsph"
+    config_class: ClassVar[type[WCSPHConfig]] = WCSPHConfig
+    config: WCSPHConfig
+    loops: WcsphPairLoops
+
+    def _layout(self) -> type[SubstepLoops]:
+        return WcsphPairLoops
+
+    def _resolve_pair_loops(self, pair_loops: str) -> str:
+        pair_loops = super()._resolve_pair_loops(pair_loops)
+        if pair_loops != "half":
+            raise ValueError('scheme="wcsph" runs on the "half" pair loops (CPU) only; use '
+                             f'scheme="pbf" with pair_loops={pair_loops!r}')
+        return pair_loops
+
+    def _substep_cap(self) -> float:
+        return self.config.substep_cap()
+
+    @property
+    def sound_speed(self) -> float:
+        return float(self.config.sound_speed)
+
+    @property
+    def integrates_density(self) -> bool:
+        return self.config.integrates_density
+
+    def _init_host_state(self) -> None:
+        super()._init_host_state()
+        self._cup_velocity = np.zeros((self.num_envs, 3), np.float64)  # m/s over the last step
+
+    # ------------------------------------------------------------------ reset
+    def _reset_begin(self, first: bool) -> ResetExtra:
+        if not self.integrates_density:
+            return None
+        pt = self.particles
+        return {"density": np.ones(self.N, np.float32) if first else pt.density.to_numpy()}
+
+    def _reset_env(self, extra: ResetExtra, e: int, body: NDArray[np.float64],
+                   fill: float) -> None:
+        if extra is None:
+            return
+        P, density = self.P, extra["density"]
+        self._cup_velocity[e] = 0.0
+        # At rest: rest density plus the hydrostatic compression g depth / c^2.
+        depth = np.maximum(fill - body[:, 2] + self.cavity_offset[e], 0.0)
+        density[e * P: (e + 1) * P] = 1.0
+        density[e * P: e * P + len(body)] = 1.0 + GRAVITY * depth / self.sound_speed**2
+
+    def _reset_end(self, extra: ResetExtra, envs: NDArray[np.int64]) -> None:
+        if extra is None:
+            return
+        P, pt = self.P, self.particles
+        pt.density.from_numpy(extra["density"])
+        wall_psi = pt.wall_psi.to_numpy()
+        for e in envs:
+            # The hydrostatic start stands for the whole density; the wall's part at the
+            # first substep is only recorded, so later changes of it are tracked.
+            wall_psi[e * P: (e + 1) * P] = -1.0
+        pt.wall_psi.from_numpy(wall_psi)
+
+    # ------------------------------------------------------------------ step
+    def _before_substeps(self, poses: NDArray[np.float64], dt: float) -> None:
+        if not self.integrates_density:
+            return
+        velocity = (poses[:, :3] - self._prev_pose[:, :3].astype(np.float64)) / dt
+        acceleration = np.nan_to_num((velocity - self._cup_velocity) / dt)
+        # Past g the liquid is not near rest in its cup; the diffusion's reference stays
+        # bounded when a cup is jerked.
+        norm = np.linalg.norm(acceleration, axis=1, keepdims=True)
+        acceleration *= np.minimum(1.0, GRAVITY / np.maximum(norm, 1e-12))
+        self.loops.set_cup_acceleration(acceleration)
+        self._cup_velocity = velocity.astype(np.float32).astype(np.float64)  # as stored
+
+    def _held_step(self) -> None:
+        if self.integrates_density:
+            self._cup_velocity[:] = np.nan  # a held step: no acceleration across it
+
+    # ------------------------------------------------------------------ state
+    def _extra_state(self) -> dict[str, NDArray]:
+        if not self.integrates_density:
+            return {}
+        E, P, pt = self.num_envs, self.P, self.particles
+        return {"density": pt.density.to_numpy().reshape(E, P),
+                "wall_psi": pt.wall_psi.to_numpy().reshape(E, P),
+                "cup_velocity": self._cup_velocity.astype(np.float32)}
+
+    def _extra_state_shapes(self) -> dict[str, tuple[int, ...]]:
+        if not self.integrates_density:
+            return {}
+        E, P = self.num_envs, self.P
+        return {"density": (E, P), "wall_psi": (E, P), "cup_velocity": (E, 3)}
+
+    def _load_extra_state(self, arrs: dict[str, NDArray]) -> None:
+        if not self.integrates_density:
+            return
+        pt = self.particles
+        pt.density.from_numpy(arrs["density"].astype(np.float32).reshape(-1))
+        pt.wall_psi.from_numpy(arrs["wall_psi"].astype(np.float32).reshape(-1))
+        self._cup_velocity = arrs["cup_velocity"].astype(np.float64)

@@ -28,6 +28,7 @@ import gymnasium as gym
 import numpy as np
 import tyro
 
+import fluid
 import fmb_tasks  # noqa: F401
 from fmb_tasks.assets.cups import CUP_FAMILIES, build_cup_asset, sample_cup_params
 from fmb_tasks.env_ids import MAX_EPISODE_STEPS
@@ -41,7 +42,7 @@ class Args:
     cups_per_family: int = 3
     compare_original_visuals: bool = True
     """Also time the camera modes with the original robot meshes."""
-    liquid_schemes: list[str] = field(default_factory=lambda: ["pbf"])
+    liquid_schemes: list[str] = field(default_factory=lambda: [fluid.DEFAULT_SCHEME])
     """Liquid solvers to time (fluid.SCHEMES), each beside the others in the same run."""
     carry: bool = False
     """Also time the expert's episode, over the steps in which the liquid is awake."""
@@ -49,7 +50,7 @@ class Args:
 
 def env_steps_per_second(obs_mode: str, steps: int, liquid: bool,
                          robot_visuals: str = "light",
-                         liquid_scheme: str = "pbf") -> tuple[float, float]:
+                         liquid_scheme: str = fluid.DEFAULT_SCHEME) -> tuple[float, float]:
     """(control steps/s, seconds per reset) of one CPU env."""
     env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode=obs_mode,
                    control_mode="pd_joint_delta_pos", fluid=liquid, robot_visuals=robot_visuals,

@@ -5,7 +5,7 @@ Usage: python benchmarks/bench_fluid.py [--device cpu] [--steps 60] [--sizes 100
 One substep = predict + neighbour search + all solver iterations + velocity/XSPH update.
 ``--baseline`` names another importable copy of the library (e.g. an older ``fluid`` copied to
 a package ``fluid_old`` on PYTHONPATH); ``--solvers`` lists solver settings (``base`` or
-``key=value,...`` of ``PBFFluid`` arguments, ``fluid.validation.solver_options``).  Every
+``key=value,...`` of ``fluid.Liquid`` arguments, ``fluid.validation.solver_options``).  Every
 library and setting is timed alternately in this process and the ratio of the medians to the
 first row of each size is printed, which keeps the comparison fair on a noisy shared machine.
 Since schemes take different substeps, the ratio is also given for simulated seconds per
@@ -35,8 +35,10 @@ def make(lib: ModuleType, target: int, device: str, options: dict[str, Any]) -> 
     # Fill height giving ~target particles in one cup (volume = N s^3).
     fill = target * spacing**3 / (math.pi * radius**2)
     cav = lib.CupCavity.cylinder(radius, max(0.12, fill + 0.03))
-    sim = lib.PBFFluid(cav, num_envs=1, fill_height=fill, particle_spacing=spacing,
-                       device=device, **options)
+    # A baseline copy older than ``fluid.Liquid`` takes every option on ``PBFFluid``.
+    solver = getattr(lib, "Liquid", None) or lib.PBFFluid
+    sim = solver(cav, num_envs=1, fill_height=fill, particle_spacing=spacing, device=device,
+                 **options)
     pose = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
     sim.reset(pose)
     for _ in range(10):  # warm-up: JIT compile + first settling
@@ -70,7 +72,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1, help="timed runs per size (median kept)")
     ap.add_argument("--baseline", default=None, help="module of a library copy to compare to")
     ap.add_argument("--solvers", nargs="+", default=["base"],
-                    help="solver settings: base or key=value,... of PBFFluid arguments")
+                    help="solver settings: base or key=value,... of fluid.Liquid arguments")
     args = ap.parse_args()
     libs = {"fluid": fluid}
     if args.baseline:

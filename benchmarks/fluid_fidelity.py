@@ -3,7 +3,7 @@
     python benchmarks/fluid_fidelity.py --variants base xsph=0 iterations=6 \\
         "substep=0.001667" --radius 0.035 --fill 0.07
 
-For each variant (``base`` or ``key=value[,key=value]`` of ``PBFFluid`` arguments, as
+For each variant (``base`` or ``key=value[,key=value]`` of ``fluid.Liquid`` arguments, as
 ``fluid.validation.solver_options`` reads them; e.g. ``scheme=wcsph,density=continuity``)
 a cylinder of radius R filled to h is settled, then rung down and accelerated as in
 ``fluid.validation``: first-mode frequency and damping ratio against w^2 = g k tanh(k h),
@@ -44,11 +44,11 @@ class Args:
     swirl: bool = False  # also measure the sheared swirl's decay rate
 
 
-def _settled(args: Args, options: dict[str, Any]) -> fluid.PBFFluid:
+def _settled(args: Args, options: dict[str, Any]) -> fluid.LiquidSolver:
     cavity = fluid.CupCavity.cylinder(radius=args.radius, height=args.fill + 0.05,
                                       wall_thickness=0.003)
-    sim = fluid.PBFFluid(cavity, num_envs=1, fill_height=args.fill,
-                         particle_spacing=args.spacing, cavity_offset=0.004, **options)
+    sim = fluid.Liquid(cavity, num_envs=1, fill_height=args.fill,
+                       particle_spacing=args.spacing, cavity_offset=0.004, **options)
     validation.settle(sim, args.settle_seconds, DT)
     return sim
 

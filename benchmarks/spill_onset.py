@@ -9,7 +9,7 @@ beyond it.  Each solver tilts the cup there slowly (smoothstep over 1.5 s), hold
 its spilled fraction is printed beside geometry's, at the onset minus ``--below`` degrees
 (geometry: nothing) and plus ``--above`` degrees.  Past the onset geometry is also given with
 the surface one particle spacing above the lip, where a particle liquid's top layer stays
-(``docs/liquid.md``).  Each solver is ``base`` or ``key=value[,key=value]`` of ``PBFFluid``
+(``docs/liquid.md``).  Each solver is ``base`` or ``key=value[,key=value]`` of ``fluid.Liquid``
 arguments (``fluid.validation.solver_options``).  Nothing is timed.
 """
 
@@ -52,17 +52,17 @@ def family_cups(fill_fraction: float) -> list[tuple[str, fluid.CupCavity, float,
     return cups
 
 
-def solver_for(cups: list, options: dict[str, Any], spacing: float) -> fluid.PBFFluid:
+def solver_for(cups: list, options: dict[str, Any], spacing: float) -> fluid.LiquidSolver:
     """One solver (one compile) with room for every cup."""
     capacity = max(len(c.lattice_fill(f, spacing)) for _, c, _, f in cups)
     points = max(len(c.inner_polyline()) for _, c, _, _ in cups)
     _, first, floor, fill = cups[0]
-    return fluid.PBFFluid(first, fill_height=fill, particle_spacing=spacing,
-                          cavity_offset=floor, particle_capacity=capacity,
-                          profile_capacity=points, **options)
+    return fluid.Liquid(first, fill_height=fill, particle_spacing=spacing,
+                        cavity_offset=floor, particle_capacity=capacity,
+                        profile_capacity=points, **options)
 
 
-def measured_spill(sim: fluid.PBFFluid, cavity: fluid.CupCavity, floor: float, fill: float,
+def measured_spill(sim: fluid.LiquidSolver, cavity: fluid.CupCavity, floor: float, fill: float,
                    tilt_deg: float) -> float:
     sim.set_cavities(cavity, floor)
     validation.settle(sim, 0.5, DT, fill_height=fill)

@@ -55,11 +55,11 @@ def _family_cups() -> list[tuple[str, fluid.CupCavity, float, float]]:
     return cups
 
 
-def _solver(cups: list, **options) -> fluid.PBFFluid:
+def _solver(cups: list, **options) -> fluid.LiquidSolver:
     capacity = max(len(c.lattice_fill(f, SPACING)) for _, c, _, f in cups)
-    return fluid.PBFFluid(cups[0][1], fill_height=cups[0][3], cavity_offset=cups[0][2],
-                          particle_spacing=SPACING, particle_capacity=capacity,
-                          profile_capacity=256, **options)
+    return fluid.Liquid(cups[0][1], fill_height=cups[0][3], cavity_offset=cups[0][2],
+                        particle_spacing=SPACING, particle_capacity=capacity,
+                        profile_capacity=256, **options)
 
 
 def test_every_cup_family_holds_its_liquid_below_the_onset() -> None:

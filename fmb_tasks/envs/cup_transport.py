@@ -16,6 +16,7 @@ from mani_skill.utils.registration import REGISTERED_ENVS, register
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 from transforms3d.euler import euler2quat
 
+from fluid import DEFAULT_SCHEME as DEFAULT_LIQUID_SCHEME
 from fluid import SCHEMES as LIQUID_SCHEMES
 from fmb_tasks import metrics
 from fmb_tasks.assets.robot import ROBOT_VISUALS
@@ -84,11 +85,11 @@ class CupTransportEnv(BaseEnv):
     - ``particle_spacing`` (0.005 m): liquid resolution, about 1-2.4k particles per cup;
     - ``fluid_two_way`` (True): also apply the sloshing force to the cup (CPU backend);
     - ``liquid_in_sensors`` (False): draw the liquid into the RGB observations;
-    - ``liquid_scheme`` ("pbf"): the liquid solver, one of ``fluid.SCHEMES`` ("wcsph": the
-      pressure-force scheme, closer to sloshing theory and about twice the cost;
-      ``docs/liquid.md``);
+    - ``liquid_scheme`` (``fluid.DEFAULT_SCHEME``, "pbf"): the liquid solver, one of
+      ``fluid.SCHEMES`` ("wcsph": the pressure-force scheme, closer to sloshing theory and
+      about twice the cost; ``docs/liquid.md``);
     - ``fluid_sleep_after`` (1.0 s, None: never): hold the liquid at rest once the cup has
-      stood still this long (``fluid.PBFFluid``'s ``sleep_after``); any cup motion wakes it;
+      stood still this long (the liquid config's ``sleep_after``); any cup motion wakes it;
     - ``robot_init_qpos_noise`` (0.02 rad);
     - ``robot_visuals`` ("light"): the Panda's visual meshes, one of
       ``fmb_tasks.assets.robot.ROBOT_VISUALS``. "light" replaces the wrist camera's 425k-triangle
@@ -115,7 +116,7 @@ class CupTransportEnv(BaseEnv):
         fluid_two_way: bool = True,
         liquid_in_sensors: bool = False,
         fluid_sleep_after: float | None = 1.0,
-        liquid_scheme: str = "pbf",
+        liquid_scheme: str = DEFAULT_LIQUID_SCHEME,
         num_envs: int = 1,
         reconfiguration_freq: int | None = None,
         **kwargs: Any,

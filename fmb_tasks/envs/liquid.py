@@ -1,6 +1,6 @@
 """Adapter between the task and the standalone ``fluid`` library.
 
-The task owns one ``fluid.PBFFluid`` for the env's lifetime: Taichi compiles its kernels per
+The task owns one ``fluid.Liquid`` solver for the env's lifetime: Taichi compiles its kernels per
 instance (seconds on a CPU), so a scene rebuild swaps the cups in with ``set_cavities``
 instead of building a new solver. Capacities are sized for the largest cup any split can
 draw, at the highest fill level.
@@ -66,10 +66,11 @@ class CupLiquid:
     COUPLING_STATE_IF_MISSING = {"rigid_com_history": np.nan, "liquid_force_known": True}
 
     def __init__(self, num_envs: int, particle_spacing: float, device: str,
-                 sleep_after: float | None = None, scheme: str = "pbf") -> None:
+                 sleep_after: float | None = None,
+                 scheme: str = fluid.DEFAULT_SCHEME) -> None:
         particles, points = _capacities(particle_spacing)
         largest = max(_every_cup(), key=lambda a: a.cavity_volume)
-        self.sim = fluid.PBFFluid(
+        self.sim = fluid.Liquid(
             cavity_of(largest), num_envs=num_envs,
             fill_height=0.5 * float(largest.cavity_heights[-1]),
             particle_spacing=particle_spacing, device=device,

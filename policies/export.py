@@ -18,14 +18,18 @@ from policies.common.checkpoint import (
     read_checkpoint,
     save_pretrained,
 )
+from policies.model_env import check_model_env
 
 EXPORTABLE_TYPES = ("ldp", "dp", "vae", "keyframe", "hierarchical")
 
 
 def export_pretrained(checkpoint: Path, out: Path, use_ema: bool = True,
-                      manifest: dict[str, Any] | None = None) -> Path:
+                      manifest: dict[str, Any] | None = None,
+                      env: dict[str, Any] | None = None) -> Path:
     """Write the pretrained folder ``out`` for ``checkpoint``; ``manifest`` (data, commit,
-    commands, measured results) is stored in its config.json. Returns ``out``."""
+    commands, measured results) is stored in its config.json, and so is ``env``, what the
+    model needs to be evaluated (``policies.model_env``: observation mode, camera size,
+    control mode, the liquid it was trained on). Returns ``out``."""
     checkpoint, out = Path(checkpoint), Path(out)
     if not checkpoint.exists():
         raise FileNotFoundError(f"checkpoint {checkpoint} does not exist")
@@ -35,7 +39,9 @@ def export_pretrained(checkpoint: Path, out: Path, use_ema: bool = True,
     if kind not in EXPORTABLE_TYPES:
         raise ValueError(f"{checkpoint} holds policy type {kind!r}; exportable types: "
                          f"{', '.join(EXPORTABLE_TYPES)}")
-    meta = {"manifest": manifest} if manifest else {}
+    meta: dict[str, Any] = {"env": check_model_env(env)} if env else {}
+    if manifest:
+        meta["manifest"] = manifest
     if kind == "hierarchical":
         from policies.hierarchical import read_hierarchical_spec
 

@@ -44,7 +44,7 @@ from policies.common.goal import side_grasp_quaternion
 
 SPEC_TYPE = "hierarchical"
 SPEC_KEYS = ("policy_type", "keyframe", "low_level")  # required
-SPEC_OPTIONAL_KEYS = ("execution", "goal_rotation", "format", "manifest")
+SPEC_OPTIONAL_KEYS = ("execution", "goal_rotation", "format", "manifest", "env")
 # Where the goals' orientations come from: the keyframe policy's rotation head ("predicted",
 # RVT's way), or "canonical": the side grasp that approaches horizontally along the line from
 # the robot base to the predicted grasp position, and at the place query the hand's current

@@ -12,11 +12,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fluid import DEFAULT_SCHEME
 from fmb_tasks import cli
 from fmb_tasks.evaluation import EvalSettings, evaluate
 from fmb_tasks.report import merge_tables
 from fmb_tasks.splits import EVAL_SPLITS, check_split
 from policies.common.checkpoint import checkpoint_type
+from policies.model_env import resolve_env
 from policies.registry import make_policy
 
 REBUILD = "bash scripts/build_model.sh (data, training and export; see docs/model.md)"
@@ -58,15 +60,18 @@ def main(args: Args) -> None:
     for split in splits:
         check_split(split)
     check_model(args.model)
-    # The model sees 64 px cameras, as in its training demos; the expert reads the scene.
-    runs = [(str(args.model), "rgbd", 64)]
+    # The model's observation settings and liquid come from its config.json; the expert
+    # reads the scene, on the same liquid.
+    model_env = resolve_env(str(args.model))
+    liquid = model_env["liquid_scheme"] or DEFAULT_SCHEME
+    runs = [(str(args.model), model_env["obs_mode"] or "state", model_env["image_size"])]
     if args.expert:
         runs.append(("expert", "state", None))
     results = []
     for policy, obs_mode, image_size in runs:
         settings = EvalSettings(policy=policy, splits=splits, num_configs=args.configs_per_split,
                                 seeds=(args.seed,), obs_mode=obs_mode, fluid=True,
-                                image_size=image_size)
+                                liquid_scheme=liquid, image_size=image_size)
         out = args.out / Path(policy).name
         evaluate(settings, out, make_policy, num_workers=args.num_workers,
                  videos_per_split=args.videos_per_split)

@@ -18,9 +18,12 @@ from typing import Any
 
 import numpy as np
 
+from fluid import DEFAULT_SCHEME
+from fluid import SCHEMES as LIQUID_SCHEMES
 from fmb_tasks import ENV_ID
 from fmb_tasks.contact_sheet import snapshot_steps, thumbnail, write_strip
-from fmb_tasks.episode import recorded, run_episode
+from fmb_tasks.envs.cup_transport import SPILL_TOLERANCE
+from fmb_tasks.episode import EpisodeRun, first, recorded, run_episode
 from fmb_tasks.jobs import JsonlLog, check_backend, run_jobs
 from fmb_tasks.report import aggregate, markdown_table
 from fmb_tasks.splits import EVAL_SPLITS, check_split, num_configs
@@ -35,12 +38,15 @@ class EvalSettings:
     obs_mode: str = "state"
     max_steps: int = 300
     fluid: bool = True
-    liquid_scheme: str = "pbf"  # the env's liquid solver (fluid.SCHEMES)
+    liquid_scheme: str = DEFAULT_SCHEME  # the env's liquid solver (fluid.SCHEMES)
     # Camera resolution (px, square) of rgbd / pointcloud observations: a policy trained on
     # demos recorded at one size should be evaluated at it. None = the env's default (128).
     image_size: int | None = None
     # Keyword options for make_policy (e.g. goal="planner", ensemble=False, latency_s=0.1).
     policy_options: dict[str, Any] = field(default_factory=dict)
+    # End a trial once its outcome cannot change (``Settle``): success held this many control
+    # steps, or the spill past the success threshold. 0 runs every trial for max_steps.
+    settle_steps: int = 20
     # ManiSkill's evaluation conventions, recorded in the output.
     sim_backend: str = "physx_cpu"
     ignore_terminations: bool = True
@@ -56,11 +62,12 @@ class EvalSettings:
             raise ValueError(f"num_configs must be in 1..50, got {self.num_configs}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"need one or more distinct seeds, got {list(self.seeds)}")
-        from fluid import SCHEMES as LIQUID_SCHEMES  # here: the solver imports Taichi
-
         if self.liquid_scheme not in LIQUID_SCHEMES:
             raise ValueError(f"unknown liquid_scheme {self.liquid_scheme!r}; valid: "
                              f"{list(LIQUID_SCHEMES)}")
+        if self.settle_steps < 0:
+            raise ValueError(f"settle_steps must be >= 0 (0: run max_steps), got "
+                             f"{self.settle_steps}")
         if self.image_size is not None and self.image_size < 16:
             raise ValueError(f"image_size must be >= 16 px, got {self.image_size}")
         if self.sim_backend != "physx_cpu":
@@ -86,6 +93,8 @@ class EpisodeOutcome:
     grasped: bool = False
     placed: bool = False
     frames: str | None = None  # PNG strip of snapshots, kept for failed trials
+    # Why the trial ended before max_steps ("success held", "spilled"; ``Settle``), or None.
+    settled: str | None = None
 
     @property
     def key(self) -> tuple[str, int, int]:
@@ -108,7 +117,49 @@ _WORKER_ENV: dict[str, Any] = {}  # this process's env, kept between trials
 
 
 #: Settings younger than some stored runs, with the value those runs ran with.
-SETTINGS_ADDED_LATER: dict[str, Any] = {"liquid_scheme": "pbf"}
+SETTINGS_ADDED_LATER: dict[str, Any] = {"liquid_scheme": "pbf", "settle_steps": 0}
+
+
+class Settle:
+    """A step hook that ends a trial once its outcome is settled, so that a trial does not
+    spend the rest of ``max_steps`` on a cup standing still.
+
+    * **Success** held for ``hold`` consecutive control steps: the cup is placed, upright and
+      resting, the gripper open and the robot static, the whole time.
+    * **Spill** at or past the success threshold: spilled particles never return to the cup,
+      so the trial cannot succeed any more.
+
+    The running metrics of a trial ended on success are carried to ``max_steps`` as if the
+    rest were spent standing still: no further jerk (TS averages over all steps) and the
+    cup's current tilt for the orientation error. ``benchmarks/bench_eval.py`` measures the
+    outcomes and metrics of both protocols on the same configs.
+    """
+
+    def __init__(self, hold: int, max_steps: int, spill_tolerance: float) -> None:
+        self.hold, self.max_steps, self.spill_tolerance = hold, max_steps, spill_tolerance
+        self.streak = 0
+
+    def __call__(self, step: int, action: Any, obs: Any, reward: Any, terminated: Any,
+                 truncated: Any, info: dict) -> str | None:
+        if float(first(info["spill_fraction"])) >= self.spill_tolerance:
+            return "spilled"
+        self.streak = self.streak + 1 if bool(first(info["success"])) else 0
+        return "success held" if self.streak >= self.hold else None
+
+    def extrapolate(self, run: EpisodeRun, control_dt: float) -> dict[str, float]:
+        """OE and TS of ``run`` carried to ``max_steps`` (see the class docstring)."""
+        rest = self.max_steps - run.steps
+        if run.stopped != "success held" or rest <= 0:
+            return {}
+        jerk_samples = max(run.steps - JERK_WARMUP_STEPS, 1)
+        return {"orientation_error": run.orientation_error
+                + float(first(run.info["tilt_rad"])) * rest * control_dt,
+                "trajectory_smoothness": run.trajectory_smoothness * jerk_samples
+                / max(self.max_steps - JERK_WARMUP_STEPS, 1)}
+
+
+# TS is a mean over the control steps that have three earlier TCP samples for the jerk.
+JERK_WARMUP_STEPS = 3
 
 
 def _worker_env(kwargs: dict[str, Any]) -> Any:
@@ -139,25 +190,29 @@ def run_trial(job: _Job) -> EpisodeOutcome:
     if settings.image_size is not None:
         kwargs["sensor_configs"] = dict(width=settings.image_size, height=settings.image_size)
     reset_kwargs = dict(seed=job.seed, options={"config_index": job.config_index})
-    # With ignore_terminations (the default) an episode always runs max_steps and success is
-    # judged at its end, as ManiSkill's evaluation does.
+    # With ignore_terminations (the default) success is judged when the trial ends: at
+    # max_steps, as ManiSkill's evaluation does, or once the outcome is settled.
     episode = dict(max_steps=settings.max_steps, reset_kwargs=reset_kwargs,
                    stop_on_termination=not settings.ignore_terminations)
+    settle = (Settle(settings.settle_steps, settings.max_steps, SPILL_TOLERANCE)
+              if settings.settle_steps else None)
     video = frames = None
     snapshots: list[np.ndarray] = []
-    on_step = None
+    snapshot_at: set[int] = set()
     if job.failure_frames and not job.video_dir:
         kwargs["render_mode"] = "rgb_array"
-        steps = set(snapshot_steps(settings.max_steps, job.failure_frames))
+        snapshot_at = set(snapshot_steps(settings.max_steps, job.failure_frames))
 
-        def on_step(step: int, *_: Any) -> None:
-            if step in steps:
-                snapshots.append(thumbnail(env.render()))
+    def on_step(step: int, *args: Any) -> str | None:
+        if step in snapshot_at:
+            snapshots.append(thumbnail(env.render()))
+        return settle(step, *args) if settle is not None else None
+
     if job.video_dir:
         env = gym.make(ENV_ID, render_mode="rgb_array", **kwargs)
         with recorded(env, Path(job.video_dir), name, trajectory=False, video=True,
                       max_steps=settings.max_steps) as wrapped:
-            run = run_episode(wrapped, policy, **episode)
+            run = run_episode(wrapped, policy, on_step=on_step, **episode)
             config = wrapped.unwrapped.episode_configs[0]
         target = Path(job.video_dir) / f"{name}.mp4"
         video = str(target) if target.exists() else None
@@ -167,12 +222,15 @@ def run_trial(job: _Job) -> EpisodeOutcome:
         config = env.unwrapped.episode_configs[0]
         if snapshots and not run.success:
             frames = str(write_strip(snapshots, Path(job.frames_dir) / f"{name}.png"))
+    metrics = dict(orientation_error=run.orientation_error,
+                   trajectory_smoothness=run.trajectory_smoothness)
+    if settle is not None:
+        metrics.update(settle.extrapolate(run, env.unwrapped.control_dt))
     return EpisodeOutcome(
         split=job.split, seed=job.seed, config_index=job.config_index, success=run.success,
-        spill_fraction=run.spill_fraction, orientation_error=run.orientation_error,
-        max_tilt_deg=run.max_tilt_deg, trajectory_smoothness=run.trajectory_smoothness,
+        spill_fraction=run.spill_fraction, max_tilt_deg=run.max_tilt_deg, **metrics,
         steps=run.steps, cup_instance=config.cup_instance, video=video,
-        grasped=run.ever_grasped, placed=run.placed, frames=frames)
+        grasped=run.ever_grasped, placed=run.placed, frames=frames, settled=run.stopped)
 
 
 def _outcome_key(record: dict[str, Any]) -> tuple[str, int, int]:

@@ -12,11 +12,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fluid import DEFAULT_SCHEME
 from fmb_tasks import cli
 from fmb_tasks.evaluation import EvalSettings, evaluate
 from fmb_tasks.report import markdown_table
 from fmb_tasks.splits import EVAL_SPLITS
-from policies.registry import make_policy
+from policies.model_env import resolve_env
+from policies.registry import POLICIES, make_policy
 
 
 @dataclass
@@ -35,16 +37,21 @@ class Args:
     """local (worker processes on this machine) or ray (one actor per worker on a cluster)."""
     ray_address: str | None = None
     """With --backend ray: HOST:PORT of the cluster's head, auto, or none for a local Ray."""
-    obs_mode: str = "state"
+    obs_mode: str | None = None
+    """Observation mode; default: the model's (its config.json's env block), else state."""
     max_steps: int = 300
     fluid: bool = True
-    liquid_scheme: str = "pbf"
-    """The liquid solver: pbf (the benchmark's default) or wcsph (pressure forces; closer to
-    sloshing theory, about twice the cost)."""
+    liquid_scheme: str | None = None
+    """The liquid solver (fluid.SCHEMES); default: the one the model was trained on, else the
+    benchmark's default (fluid.DEFAULT_SCHEME)."""
+    allow_other_liquid: bool = False
+    """Allow --liquid-scheme to differ from the model's training liquid (a transfer run)."""
     image_size: int | None = None
-    """Camera resolution (px) of rgbd observations; match the demos a policy was trained on
-    (the generator's default is 64). Default: the env's 128."""
-    videos_per_split: int = 2
+    """Camera resolution (px) of rgbd observations; default: the model's, else the env's 128."""
+    settle_steps: int = 20
+    """End a trial once its outcome is settled: success held this many control steps, or 5% of
+    the liquid spilled (0: always run max_steps)."""
+    videos_per_split: int = 0
     policy_option: list[str] = field(default_factory=list)
     """KEY=VALUE options for the policy, VALUE read as JSON when it parses (goal=scripted,
     ensemble=false, latency_s=0.1)."""
@@ -63,16 +70,29 @@ def parse_options(items: list[str]) -> dict[str, Any]:
     return options
 
 
+def eval_settings(args: Args, splits: tuple[str, ...]) -> EvalSettings:
+    """The run's settings: flags left out take the model's own env settings."""
+    if args.policy not in POLICIES and not Path(args.policy).exists():
+        raise FileNotFoundError(f"--policy {args.policy}: no such checkpoint or model folder; "
+                                f"registered policies: {', '.join(POLICIES)}")
+    env = resolve_env(args.policy, allow_other_liquid=args.allow_other_liquid,
+                      obs_mode=args.obs_mode, image_size=args.image_size,
+                      liquid_scheme=args.liquid_scheme)
+    return EvalSettings(policy=args.policy, splits=splits, num_configs=args.num_configs,
+                        seeds=tuple(args.seeds), obs_mode=env["obs_mode"] or "state",
+                        max_steps=args.max_steps, fluid=args.fluid,
+                        liquid_scheme=env["liquid_scheme"] or DEFAULT_SCHEME,
+                        image_size=env["image_size"], settle_steps=args.settle_steps,
+                        policy_options=parse_options(args.policy_option))
+
+
 def main(args: Args) -> None:
     # A plain SIGTERM would kill this process and orphan the pool's spawned workers; exiting
     # through SystemExit unwinds the pool, which terminates them.
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     splits = tuple(EVAL_SPLITS) if args.splits == ["all"] else tuple(args.splits)
-    settings = EvalSettings(policy=args.policy, splits=splits, num_configs=args.num_configs,
-                            seeds=tuple(args.seeds), obs_mode=args.obs_mode,
-                            max_steps=args.max_steps, fluid=args.fluid,
-                            liquid_scheme=args.liquid_scheme, image_size=args.image_size,
-                            policy_options=parse_options(args.policy_option))
+    settings = eval_settings(args, splits)
+    settings.validate()  # every argument, before any worker or progress bar starts
     results = evaluate(settings, args.out, make_policy, num_workers=args.num_workers,
                        videos_per_split=args.videos_per_split, backend=args.backend,
                        ray_address=args.ray_address)

@@ -124,6 +124,7 @@ def load_chunk_policy(path: str | Path, goal_provider: GoalProvider | None = Non
                          f"train an LDP on it (scripts/train_ldp.py). Runnable policy types: "
                          f"'ldp', 'dp'")
     model = build_model(ckpt, use_ema=use_ema)
+    model.freeze_for_inference()
     check_execution_overrides(execution_overrides, ("goal", "goal_provider", "use_ema"))
     if model.obs_cfg.goal_source == "instruction":
         if goal is not None:

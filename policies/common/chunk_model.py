@@ -37,6 +37,7 @@ class ChunkDiffusionModel(nn.Module):
                                       diff_cfg.n_groups)
         self.scheduler = NoiseScheduler(diff_cfg.num_train_steps, clip_sample)
         self.scheduler.ddim_timesteps(diff_cfg.num_inference_steps)  # validates the count
+        self._frozen_unets: dict[tuple, torch.jit.ScriptModule] | None = None
 
     # -- what is diffused ---------------------------------------------------------------
     def encode_target(self, actions: torch.Tensor) -> torch.Tensor:
@@ -65,7 +66,21 @@ class ChunkDiffusionModel(nn.Module):
                 else actions)
 
     def _eps(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        return self.unet(x, t, cond)
+        if self._frozen_unets is None or torch.is_grad_enabled():
+            return self.unet(x, t, cond)
+        key = (tuple(x.shape), tuple(cond.shape), x.device.type)
+        if key not in self._frozen_unets:
+            traced = torch.jit.trace(self.unet.eval(), (x, t, cond), check_trace=False)
+            self._frozen_unets[key] = torch.jit.freeze(traced)
+        return self._frozen_unets[key](x, t, cond)
+
+    def freeze_for_inference(self) -> None:
+        """Run the noise predictor as a frozen TorchScript graph from now on (one per input
+        shape, traced at its first call): the same arithmetic without the per-module Python
+        dispatch, which dominates at batch 1 on a CPU. Only for a model whose weights no
+        longer change (an evaluated checkpoint); training and gradients use the module."""
+        self.eval()
+        self._frozen_unets = {}
 
     def compute_loss(self, batch: dict[str, torch.Tensor],
                      generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:

@@ -1,1 +1,4 @@
-"""Policies for FMB: the scripted reference now; learned policies as they land."""
+"""Policies for FMB: the scripted mover and the planner expert (privileged), the learned low
+levels (VAE + Latent Diffusion Policy, Diffusion Policy), the RVT-style keyframe policy and the
+hierarchy that joins them; ``policies.registry.make_policy`` builds any of them by name or from a
+checkpoint."""

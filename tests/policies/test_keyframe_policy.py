@@ -171,7 +171,10 @@ def test_checkpoint_round_trip_and_inference_shapes(samples, tmp_path):
     assert result.checkpoint is not None and result.checkpoint.exists()
     assert set(result.metrics) == {"all", SPLIT, f"{SPLIT}/grasp", f"{SPLIT}/place"}
     assert result.metrics["all"]["count"] == len(samples)
-    assert result.metrics["all"]["translation_cm"] >= 0
+    # "all" pools the phases: its error is the count-weighted mean of the grasp and place ones.
+    parts = [result.metrics[f"{SPLIT}/{phase}"] for phase in ("grasp", "place")]
+    pooled = sum(p["translation_cm"] * p["count"] for p in parts) / sum(p["count"] for p in parts)
+    assert result.metrics["all"]["translation_cm"] == pytest.approx(pooled, rel=1e-5)
     batch = collate(samples)
     expected = result.model.eval().predict(batch["obs"], batch["phase"])
     loaded, checkpoint = load_checkpoint(result.checkpoint)

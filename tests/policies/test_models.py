@@ -7,7 +7,7 @@ import torch
 from lowlevel_tiny import dp_config, ldp_config, vae_config
 
 from policies.common.action_repr import POS, ROT, matrix_to_rot6d
-from policies.common.checkpoint import build_model, config_dict, save_checkpoint
+from policies.common.checkpoint import build_model, config_dict, read_checkpoint, save_checkpoint
 from policies.common.dataset import GOAL_DIM, PROPRIO_DIM
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
@@ -117,7 +117,7 @@ def test_checkpoint_round_trip_gives_identical_actions(kind, tmp_path):
         model = fitted(DiffusionPolicy(dp_config()))
         config = config_dict(policy=model.cfg)
     save_checkpoint(tmp_path / "m.pt", model, kind, config)
-    loaded = build_model(torch.load(tmp_path / "m.pt", weights_only=False))
+    loaded = build_model(read_checkpoint(tmp_path / "m.pt"))  # the loader that runs no code
     batch = fake_batch(model)
     a = model.eval().predict_chunk(batch, generator=torch.Generator().manual_seed(3))
     b = loaded.predict_chunk(batch, generator=torch.Generator().manual_seed(3))

@@ -24,6 +24,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from policies.common.model_types import model_builder
+
 POLICY_TYPES = ("vae", "ldp", "dp")
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
@@ -153,26 +155,7 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
 
 def build_model(ckpt: dict[str, Any], use_ema: bool = True) -> nn.Module:
     """The model a checkpoint describes, with its (EMA) weights loaded, in eval mode."""
-    from policies.common.config import from_dict
-
-    kind, config = ckpt["policy_type"], ckpt["config"]
-    if kind == "vae":
-        from policies.vae.configuration_vae import VAEConfig
-        from policies.vae.modeling_vae import ActionVAE
-
-        model: nn.Module = ActionVAE(from_dict(VAEConfig, config["vae"]))
-    elif kind == "ldp":
-        from policies.ldp.configuration_ldp import LDPConfig
-        from policies.ldp.modeling_ldp import LatentDiffusionPolicy
-        from policies.vae.configuration_vae import VAEConfig
-
-        model = LatentDiffusionPolicy(from_dict(LDPConfig, config["policy"]),
-                                      from_dict(VAEConfig, config["vae"]))
-    else:
-        from policies.dp.configuration_dp import DPConfig
-        from policies.dp.modeling_dp import DiffusionPolicy
-
-        model = DiffusionPolicy(from_dict(DPConfig, config["policy"]))
+    model = model_builder(ckpt["policy_type"])(ckpt["config"])
     model.load_state_dict(inference_weights(ckpt, use_ema))
     return model.eval()
 

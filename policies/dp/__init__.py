@@ -1,1 +1,16 @@
 """Diffusion Policy baseline: the same conditioning and U-Net, diffusing raw 32x10 chunks."""
+
+from typing import Any
+
+from policies.common.config import from_dict
+from policies.common.model_types import register_model_type
+
+
+def _build(config: dict[str, Any]):
+    from policies.dp.configuration_dp import DPConfig
+    from policies.dp.modeling_dp import DiffusionPolicy
+
+    return DiffusionPolicy(from_dict(DPConfig, config["policy"]))
+
+
+register_model_type("dp", _build)

@@ -1,1 +1,18 @@
 """Latent Diffusion Policy: diffusion over the action autoencoder's 8x8 latents."""
+
+from typing import Any
+
+from policies.common.config import from_dict
+from policies.common.model_types import register_model_type
+
+
+def _build(config: dict[str, Any]):
+    from policies.ldp.configuration_ldp import LDPConfig
+    from policies.ldp.modeling_ldp import LatentDiffusionPolicy
+    from policies.vae.configuration_vae import VAEConfig
+
+    return LatentDiffusionPolicy(from_dict(LDPConfig, config["policy"]),
+                                 from_dict(VAEConfig, config["vae"]))
+
+
+register_model_type("ldp", _build)

@@ -1,1 +1,16 @@
 """Action autoencoder (VAE) that compresses 32x10 action chunks to 8x8 latents."""
+
+from typing import Any
+
+from policies.common.config import from_dict
+from policies.common.model_types import register_model_type
+
+
+def _build(config: dict[str, Any]):
+    from policies.vae.configuration_vae import VAEConfig
+    from policies.vae.modeling_vae import ActionVAE
+
+    return ActionVAE(from_dict(VAEConfig, config["vae"]))
+
+
+register_model_type("vae", _build)

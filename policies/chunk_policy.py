@@ -100,7 +100,8 @@ class ChunkPolicy(Policy):
         return batch
 
     def _infer(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        return self.model.predict_chunk(batch, generator=self.generator)
+        return self.model.predict_chunk(batch, generator=self.generator,
+                                        num_inference_steps=self.execution.num_inference_steps)
 
     def act_10d(self, obs: Any, step: int) -> torch.Tensor:
         action = self.executor.step(self._observe(obs, step), step)
@@ -134,4 +135,6 @@ def load_chunk_policy(path: str | Path, goal_provider: GoalProvider | None = Non
     elif goal_provider is None:
         goal_provider = make_goal_provider(goal or "planner")
     execution = replace(model.cfg.execution, **execution_overrides)
+    if execution.num_inference_steps is not None:
+        model.scheduler.ddim_timesteps(execution.num_inference_steps)  # validates the count
     return ChunkPolicy(model, execution, goal_provider, name=f"{ckpt['policy_type']}:{path}")

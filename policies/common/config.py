@@ -29,6 +29,8 @@ class ExecutionConfig:
     latency_s: float | None = None  # None: measured per inference; a number: reproducible
     replan_every: int = 1  # steps between inference starts (at least the latency)
     control_dt: float = 0.05  # s; the env's 20 Hz control
+    # DDIM steps per inference; None: the model's diffusion config (num_inference_steps)
+    num_inference_steps: int | None = None
 
 
 def check_execution_overrides(overrides: dict[str, Any], also_valid: tuple[str, ...] = ()

@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import csv
 import json
+import shlex
+import subprocess
+import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -233,6 +237,25 @@ def run_trial(job: _Job) -> EpisodeOutcome:
         grasped=run.ever_grasped, placed=run.placed, frames=frames, settled=run.stopped)
 
 
+def provenance() -> dict[str, str]:
+    """Where a run comes from: the code's commit ("+dirty" with uncommitted changes), the
+    command line and the UTC date, for the captions of generated tables."""
+    root = Path(__file__).resolve().parent.parent
+
+    def git(*args: str) -> str:
+        try:
+            return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
+                                  timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    commit = git("rev-parse", "--short", "HEAD") or "unknown"
+    if git("status", "--porcelain", "--untracked-files=no"):
+        commit += "+dirty"
+    return {"commit": commit, "command": shlex.join(["python", *sys.argv]),
+            "date": datetime.now(UTC).strftime("%Y-%m-%d")}
+
+
 def _outcome_key(record: dict[str, Any]) -> tuple[str, int, int]:
     return (record["split"], record["seed"], record["config_index"])
 
@@ -261,6 +284,9 @@ def evaluate(settings: EvalSettings, out: Path, make_policy: Callable[..., Any],
             raise ValueError(f"{out} holds a run with other settings ({previous}); "
                              "use another --out directory")
     settings_file.write_text(json.dumps(asdict(settings), indent=2))
+    provenance_file = out / "provenance.json"
+    if not provenance_file.exists():  # the run's first start; a resume keeps it
+        provenance_file.write_text(json.dumps(provenance(), indent=2))
     log = JsonlLog(out / "episodes.jsonl", key=_outcome_key)
     done = {key: EpisodeOutcome(**record) for key, record in log.load().items()}
     jobs = []
@@ -287,6 +313,7 @@ def evaluate(settings: EvalSettings, out: Path, make_policy: Callable[..., Any],
               for i in range(settings.num_configs)]
     aggregates = aggregate(wanted)
     results = {"method": settings.policy, "settings": asdict(settings),
+               "provenance": json.loads(provenance_file.read_text()),
                "aggregates": aggregates, "episodes": [asdict(o) for o in wanted]}
     (out / "results.json").write_text(json.dumps(results, indent=2))
     (out / "table.md").write_text(markdown_table(settings.policy, aggregates) + "\n")

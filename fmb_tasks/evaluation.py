@@ -238,8 +238,9 @@ def run_trial(job: _Job) -> EpisodeOutcome:
 
 
 def provenance() -> dict[str, str]:
-    """Where a run comes from: the code's commit ("+dirty" with uncommitted changes), the
-    command line and the UTC date, for the captions of generated tables."""
+    """Where a run comes from: the code's commit ("+dirty" with uncommitted changes to code,
+    models or settings; edited docs do not count), the command line and the UTC date, for
+    the captions of generated tables."""
     root = Path(__file__).resolve().parent.parent
 
     def git(*args: str) -> str:
@@ -250,7 +251,8 @@ def provenance() -> dict[str, str]:
             return ""
 
     commit = git("rev-parse", "--short", "HEAD") or "unknown"
-    if git("status", "--porcelain", "--untracked-files=no"):
+    if git("status", "--porcelain", "--untracked-files=no", "--", "*.py", "*.json", "*.toml",
+           "*.sh"):
         commit += "+dirty"
     return {"commit": commit, "command": shlex.join(["python", *sys.argv]),
             "date": datetime.now(UTC).strftime("%Y-%m-%d")}

@@ -1,14 +1,16 @@
 """Evaluation trials per worker-hour: the full-length protocol beside the settled one, in one run.
 
 Runs the same trials (one worker, this process, one math thread as each of two eval workers
-gets) once as before, every trial ``max_steps`` long and the noise predictor run module by
-module, and once as now: each trial ended when its outcome is settled
-(``fmb_tasks.evaluation.Settle``) and the noise predictor frozen
-(``ChunkDiffusionModel.freeze_for_inference``), alternating the two per config so that both
-see the same machine load. Prints per config: both outcomes, steps, wall seconds, and the
-OE / TS that the settled trial carries to ``max_steps`` beside the full trial's; then trials
-per worker-hour of each and their ratio, and whether every outcome agrees. Ends with one JSON
-line.
+gets) once as before: every trial ``max_steps`` long, the noise predictor run module by
+module, ``--before-ddim-steps`` denoising steps; and once as now: each trial ended when its
+outcome is settled (``fmb_tasks.evaluation.Settle``), the noise predictor frozen
+(``ChunkDiffusionModel.freeze_for_inference``) and the model's own DDIM steps. The two
+alternate per config so that both see the same machine load. With other DDIM steps the two
+act differently, so outcomes may differ per config; with ``--before-ddim-steps 0`` (the
+model's steps for both) they must agree. Prints per config: both outcomes, steps, wall
+seconds, and the OE / TS that the settled trial carries to ``max_steps`` beside the full
+trial's; then trials per worker-hour of each and their ratio, and whether every outcome
+agrees. Ends with one JSON line.
 
     python benchmarks/bench_eval.py --configs 0 1 2 3
     python benchmarks/bench_eval.py --policy expert --configs 0 1
@@ -40,6 +42,9 @@ class Args:
     settle_steps: int = 20
     """The settled protocol's hold (control steps of held success)."""
     max_steps: int = 300
+    before_ddim_steps: int = 10
+    """DDIM steps of the "before" protocol (the shipped model's until it ran 5); 0: the
+    model's own."""
 
 
 def make_unfrozen_policy(name: str, **options: object) -> object:
@@ -68,7 +73,10 @@ def main(args: Args) -> None:
                         image_size=env["image_size"], max_steps=args.max_steps,
                         liquid_scheme=env["liquid_scheme"] or DEFAULT_SCHEME, settle_steps=0)
     base.validate()
-    protocols = {"full": base, "settled": replace(base, settle_steps=args.settle_steps)}
+    before = ({"num_inference_steps": args.before_ddim_steps} if args.before_ddim_steps
+              else {})
+    protocols = {"full": replace(base, policy_options=before),
+                 "settled": replace(base, settle_steps=args.settle_steps)}
     # Warm-up: env build, shader and Taichi compilation, cup assets; not timed.
     trial(protocols["settled"], args.split, args.seed, args.configs[0])
     rows, seconds = [], {name: 0.0 for name in protocols}

@@ -226,8 +226,12 @@ def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
     for data in first["aggregates"].values():
         assert data["per_seed"][0]["trials"] == 1
     episodes = first["episodes"]
-    assert all(e["steps"] == settings.max_steps for e in episodes)
+    # A trial runs max_steps unless its outcome settled first (``Settle``): success held for
+    # settle_steps, or the spill past the threshold.
+    assert all(e["steps"] == settings.max_steps or e["settled"] for e in episodes)
     assert sum(e["success"] for e in episodes) >= 3  # the scripted reference solves config 0s
+    settled = [e for e in episodes if e["settled"] == "success held"]
+    assert settled and all(e["success"] and e["steps"] < settings.max_steps for e in settled)
     # A success implies the stage flags; a failure records how far it got.
     assert all(e["grasped"] and e["placed"] for e in episodes if e["success"])
 

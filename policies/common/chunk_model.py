@@ -3,6 +3,8 @@ DDPM training / DDIM sampling of a (L, D) target. Subclasses say what the target
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -70,8 +72,13 @@ class ChunkDiffusionModel(nn.Module):
             return self.unet(x, t, cond)
         key = (tuple(x.shape), tuple(cond.shape), x.device.type)
         if key not in self._frozen_unets:
-            traced = torch.jit.trace(self.unet.eval(), (x, t, cond), check_trace=False)
-            self._frozen_unets[key] = torch.jit.freeze(traced)
+            with warnings.catch_warnings():
+                # The U-Net's shape checks read tensor sizes as Python values: constants of a
+                # graph traced for one input shape, which is what the cache key is.
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                warnings.simplefilter("ignore", DeprecationWarning)
+                traced = torch.jit.trace(self.unet.eval(), (x, t, cond), check_trace=False)
+                self._frozen_unets[key] = torch.jit.freeze(traced)
         return self._frozen_unets[key](x, t, cond)
 
     def freeze_for_inference(self) -> None:

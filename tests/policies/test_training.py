@@ -10,10 +10,11 @@ from lowlevel_tiny import OBS, SENSOR_SIZE, dp_config, ldp_config, vae_config
 import fmb_tasks  # noqa: F401
 from policies.common.checkpoint import build_model, config_dict, read_checkpoint, save_checkpoint
 from policies.common.dataset import ChunkDataset, action_chunks, load_episodes
-from policies.common.training import RunConfig, train_vae
+from policies.common.training import RunConfig
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
 from policies.registry import make_policy
+from policies.vae.training import train_vae
 
 
 @pytest.fixture(scope="module")

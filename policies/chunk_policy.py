@@ -22,11 +22,10 @@ from policies.common.action_repr import GRIP, GRIPPER_OPEN_WIDTH, actions_to_pd_
 from policies.common.checkpoint import build_model, read_checkpoint
 from policies.common.chunk_model import ChunkDiffusionModel
 from policies.common.config import ExecutionConfig, check_execution_overrides
-from policies.common.dataset import proprio_from_obs
+from policies.common.dataset import preprocess_images, proprio_from_obs
 from policies.common.ensemble import TemporalEnsembler
 from policies.common.executor import AsyncChunkExecutor, ObservationHistory
 from policies.common.goal import GoalProvider, PlannerGoalProvider, make_goal_provider
-from policies.common.vision import preprocess_images
 
 
 class ChunkPolicy(Policy):

@@ -25,6 +25,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch.utils.data import Dataset
 
 from policies.common.action_repr import (
@@ -33,7 +34,6 @@ from policies.common.action_repr import (
     tcp_to_actions,
     to_goal_frame,
 )
-from policies.common.vision import preprocess_images
 
 PROPRIO_DIM = 19
 GOAL_DIM = 9
@@ -59,6 +59,20 @@ def proprio_from_obs(tcp_pose: torch.Tensor, qpos: torch.Tensor) -> torch.Tensor
     """(..., 7) TCP pose and (..., 9) Panda qpos -> (..., 19) proprioceptive state."""
     width = qpos[..., 7:9].sum(-1, keepdim=True)
     return torch.cat([pose_to_9d(tcp_pose), width, qpos], dim=-1).float()
+
+
+def preprocess_images(rgb: torch.Tensor, depth: torch.Tensor | None, size: int) -> torch.Tensor:
+    """Camera tensors (..., H, W, 3) uint8 and (..., H, W, 1) depth in mm -> (..., C, size,
+    size) float: RGB in [0, 1] and, with depth, a 4th channel of depth in m / 2 (clipped to
+    2 m). Training data and live observations go through this same function."""
+    lead = rgb.shape[:-3]
+    x = rgb.reshape(-1, *rgb.shape[-3:]).permute(0, 3, 1, 2).float() / 255.0
+    if depth is not None:
+        d = depth.reshape(-1, *depth.shape[-3:]).permute(0, 3, 1, 2).float() / 1000.0
+        x = torch.cat([x, (d / 2.0).clamp(0.0, 1.0)], dim=1)
+    if x.shape[-1] != size or x.shape[-2] != size:
+        x = F.interpolate(x, size=(size, size), mode="area")
+    return x.reshape(*lead, x.shape[1], size, size)
 
 
 def _keyframes(meta: dict, source: str) -> dict[str, dict]:

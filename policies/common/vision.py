@@ -70,16 +70,3 @@ class ResNet18GN(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.out(self.pool(self.layers(self.stem(x))))
 
-
-def preprocess_images(rgb: torch.Tensor, depth: torch.Tensor | None, size: int) -> torch.Tensor:
-    """Camera tensors (..., H, W, 3) uint8 and (..., H, W, 1) depth in mm -> (..., C, size,
-    size) float: RGB in [0, 1] and, with depth, a 4th channel of depth in m / 2 (clipped to
-    2 m). Training data and live observations go through this same function."""
-    lead = rgb.shape[:-3]
-    x = rgb.reshape(-1, *rgb.shape[-3:]).permute(0, 3, 1, 2).float() / 255.0
-    if depth is not None:
-        d = depth.reshape(-1, *depth.shape[-3:]).permute(0, 3, 1, 2).float() / 1000.0
-        x = torch.cat([x, (d / 2.0).clamp(0.0, 1.0)], dim=1)
-    if x.shape[-1] != size or x.shape[-2] != size:
-        x = F.interpolate(x, size=(size, size), mode="area")
-    return x.reshape(*lead, x.shape[1], size, size)

@@ -3,7 +3,7 @@
 Per control step: the observation is pushed into the image and proprio histories; the
 asynchronous executor decides whether to infer a new chunk (from the newest observation) and
 returns the temporally ensembled 10-D action, which is converted to a ``pd_ee_pose`` action.
-The goal pose comes from a pluggable :class:`policies.common.goal.GoalProvider` (default: the
+The goal pose comes from a pluggable :class:`policies.goal.GoalProvider` (default: the
 privileged oracle, for the standalone low-level evaluation; the hierarchical system passes the
 keyframe policy's). A model trained with ``goal_source="instruction"`` (the flat LDP-only
 ablation) takes no goal provider: it reads the instruction's token ids from the observation.
@@ -25,7 +25,7 @@ from policies.common.config import ExecutionConfig, check_execution_overrides
 from policies.common.dataset import preprocess_images, proprio_from_obs
 from policies.common.ensemble import TemporalEnsembler
 from policies.common.executor import AsyncChunkExecutor, ObservationHistory
-from policies.common.goal import GoalProvider, PlannerGoalProvider, make_goal_provider
+from policies.goal import GoalProvider, PlannerGoalProvider, make_goal_provider
 
 
 class ChunkPolicy(Policy):
@@ -116,7 +116,7 @@ def load_chunk_policy(path: str | Path, goal_provider: GoalProvider | None = Non
                       **execution_overrides: Any) -> ChunkPolicy:
     """An LDP or DP checkpoint as a runnable policy; execution settings may be overridden
     (e.g. ``ensemble=False`` for the ablation, ``latency_s=0.1``). ``goal`` names the oracle
-    goal provider of a pose-conditioned model (see ``policies.common.goal.GOAL_PROVIDERS``;
+    goal provider of a pose-conditioned model (see ``policies.goal.GOAL_PROVIDERS``;
     default "planner") unless ``goal_provider`` is given."""
     ckpt = read_checkpoint(Path(path))
     if ckpt["policy_type"] == "vae":

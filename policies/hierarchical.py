@@ -40,7 +40,7 @@ from policies.common.checkpoint import (
     read_pretrained_config,
 )
 from policies.common.config import check_execution_overrides
-from policies.common.goal import side_grasp_quaternion
+from policies.goal import side_grasp_quaternion
 
 SPEC_TYPE = "hierarchical"
 SPEC_KEYS = ("policy_type", "keyframe", "low_level")  # required
@@ -65,7 +65,7 @@ class KeyframeSource(Protocol):
 
 
 class KeyframeGoalProvider:
-    """A :class:`policies.common.goal.GoalProvider` backed by the keyframe policy: one query
+    """A :class:`policies.goal.GoalProvider` backed by the keyframe policy: one query
     per phase and env, cached (see the module docstring)."""
 
     def __init__(self, predictor: KeyframeSource, goal_rotation: str = "predicted") -> None:

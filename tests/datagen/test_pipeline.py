@@ -306,8 +306,8 @@ def test_planner_goal_gives_the_plans_grasp_then_place(generated) -> None:
     """The low-level evaluation's default oracle: the expert's own grasp and place poses."""
     import torch
 
-    from policies.common.goal import PlannerGoalProvider, make_goal_provider
     from policies.expert import plan_transport
+    from policies.goal import PlannerGoalProvider, make_goal_provider
 
     env = pipeline._WORKER["generator"].env
     env.reset(seed=3, options={"config_index": 0})

@@ -39,7 +39,7 @@ from policies.common.checkpoint import (
     is_pretrained_folder,
     read_pretrained_config,
 )
-from policies.common.config import check_execution_overrides
+from policies.common.executor import check_execution_overrides
 from policies.goal import side_grasp_quaternion
 
 SPEC_TYPE = "hierarchical"

@@ -14,8 +14,10 @@ clear error naming it."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
+import typing
 import zipfile
 from dataclasses import asdict
 from pathlib import Path
@@ -166,3 +168,19 @@ def inference_weights(ckpt: dict[str, Any], use_ema: bool = True) -> dict[str, t
 
 def config_dict(**configs: Any) -> dict[str, Any]:
     return {k: asdict(v) for k, v in configs.items()}
+
+
+def from_dict(cls: type, data: dict[str, Any]) -> Any:
+    """Rebuild a (nested) config dataclass from ``dataclasses.asdict`` output."""
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        value, hint = data[f.name], hints[f.name]
+        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
+            value = from_dict(hint, value)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[f.name] = value
+    return cls(**kwargs)

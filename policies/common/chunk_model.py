@@ -4,17 +4,32 @@ DDPM training / DDIM sampling of a (L, D) target. Subclasses say what the target
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from policies.common.action_repr import check_action_frame, from_goal_frame, to_goal_frame
-from policies.common.config import DiffusionConfig
 from policies.common.dataset import Episode, action_chunks
 from policies.common.diffusion import NoiseScheduler
 from policies.common.obs_encoder import ObsConfig, ObsEncoder
 from policies.common.unet1d import ConditionalUnet1D
+
+
+@dataclass
+class DiffusionConfig:
+    num_train_steps: int = 100  # DDPM steps
+    num_inference_steps: int = 100  # DDIM steps at run time (<= num_train_steps)
+    down_dims: tuple[int, ...] = (512, 1024, 2048)
+    step_embed_dim: int = 256
+    kernel_size: int = 5
+    n_groups: int = 8
+
+
+def small_diffusion() -> DiffusionConfig:
+    """The CPU presets' denoiser: a small U-Net, 10 DDIM steps at run time."""
+    return DiffusionConfig(num_inference_steps=10, down_dims=(64, 128, 256), step_embed_dim=64)
 
 
 class ChunkDiffusionModel(nn.Module):

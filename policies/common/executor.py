@@ -11,14 +11,42 @@ robot at that latency, and a configured latency makes runs reproducible.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 
 from policies.common.ensemble import TemporalEnsembler
+
+
+@dataclass
+class ExecutionConfig:
+    """How chunks are executed at run time (overridable when loading a checkpoint)."""
+
+    ensemble: bool = True  # temporal ensembling (off = the "w/o Ensemble" ablation)
+    ensemble_coefficient: float = 0.01  # m in w_i = exp(-m i), i = 0 the oldest prediction
+    asynchronous: bool = True  # latency-aware asynchronous execution
+    latency_s: float | None = None  # None: measured per inference; a number: reproducible
+    replan_every: int = 1  # steps between inference starts (at least the latency)
+    control_dt: float = 0.05  # s; the env's 20 Hz control
+    # DDIM steps per inference; None: the model's diffusion config (num_inference_steps)
+    num_inference_steps: int | None = None
+
+
+def check_execution_overrides(overrides: dict[str, Any], also_valid: tuple[str, ...] = ()
+                              ) -> None:
+    """Raise naming the valid keys if ``overrides`` holds a key that is not an
+    :class:`ExecutionConfig` field (or one of the caller's own ``also_valid`` options)."""
+    valid = [f.name for f in dataclasses.fields(ExecutionConfig)]
+    unknown = sorted(set(overrides) - set(valid))
+    if unknown:
+        raise ValueError(f"unknown execution overrides {unknown}; valid: "
+                         f"{valid + list(also_valid)}")
 
 
 class ObservationHistory:

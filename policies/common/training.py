@@ -55,6 +55,28 @@ class RunConfig:
         return last if self.resume and last.is_file() else None
 
 
+@dataclass
+class PolicyTrainConfig:
+    epochs: int = 400
+    batch_size: int = 64
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    warmup_steps: int = 500
+    ema: bool = True
+    ema_power: float = 0.75
+    val_fraction: float = 0.0
+    seed: int = 0
+    num_workers: int = 0
+
+
+def cpu_train() -> PolicyTrainConfig:
+    return PolicyTrainConfig(epochs=30, warmup_steps=100, lr=3e-4)
+
+
+def proprio_train() -> PolicyTrainConfig:
+    return PolicyTrainConfig(epochs=100, batch_size=256, warmup_steps=200, lr=3e-4)
+
+
 def seed_everything(seed: int) -> torch.Generator:
     """Seed Python, numpy and torch; returns a torch generator seeded the same way."""
     random.seed(seed)

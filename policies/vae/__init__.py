@@ -2,7 +2,7 @@
 
 from typing import Any
 
-from policies.common.config import from_dict
+from policies.common.checkpoint import from_dict
 from policies.common.model_types import register_model_type
 
 

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from policies.common.config import DiffusionConfig, PolicyTrainConfig
+from policies.common.chunk_model import DiffusionConfig
 from policies.common.obs_encoder import ObsConfig
+from policies.common.training import PolicyTrainConfig
 from policies.dp.configuration_dp import DPConfig
 from policies.ldp.configuration_ldp import LDPConfig
 from policies.vae.configuration_vae import VAEConfig, VAETrainConfig

@@ -24,8 +24,8 @@ from fmb_tasks.language import tokenize
 from policies.chunk_policy import ChunkPolicy
 from policies.common.action_repr import GRIP, GRIPPER_OPEN_WIDTH, pose_to_9d
 from policies.common.checkpoint import config_dict, read_checkpoint, save_checkpoint
-from policies.common.config import ExecutionConfig
 from policies.common.dataset import ChunkDataset, action_chunks, load_episodes
+from policies.common.executor import ExecutionConfig
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.hierarchical import (
     HierarchicalPolicy,

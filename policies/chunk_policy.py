@@ -18,10 +18,8 @@ from typing import Any
 import torch
 
 from policies.base import Policy
-from policies.common.action_repr import GRIP, GRIPPER_OPEN_WIDTH, actions_to_pd_ee_pose, pose_to_9d
 from policies.common.checkpoint import build_model, read_checkpoint
 from policies.common.chunk_model import ChunkDiffusionModel
-from policies.common.dataset import preprocess_images, proprio_from_obs
 from policies.common.ensemble import TemporalEnsembler
 from policies.common.executor import (
     AsyncChunkExecutor,
@@ -29,6 +27,8 @@ from policies.common.executor import (
     ObservationHistory,
     check_execution_overrides,
 )
+from policies.data.action_repr import GRIP, GRIPPER_OPEN_WIDTH, actions_to_pd_ee_pose, pose_to_9d
+from policies.data.dataset import preprocess_images, proprio_from_obs
 from policies.goal import GoalProvider, PlannerGoalProvider, make_goal_provider
 
 

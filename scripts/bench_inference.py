@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import torch
 
 from fmb_tasks import cli
-from policies.common.action_repr import matrix_to_rot6d
-from policies.common.dataset import GOAL_DIM, PROPRIO_DIM
+from policies.data.action_repr import matrix_to_rot6d
+from policies.data.dataset import GOAL_DIM, PROPRIO_DIM
 from policies.dp.configuration_dp import DP_PRESETS
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.ldp.configuration_ldp import LDP_PRESETS

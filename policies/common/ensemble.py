@@ -14,7 +14,7 @@ import math
 
 import torch
 
-from policies.common.action_repr import GRIP, GRIPPER_OPEN_WIDTH, ROT, orthonormalize_rot6d
+from policies.data.action_repr import GRIP, GRIPPER_OPEN_WIDTH, ROT, orthonormalize_rot6d
 
 
 def snap_gripper(actions: torch.Tensor) -> torch.Tensor:

@@ -15,10 +15,10 @@ from typing import Literal
 import torch
 from torch import nn
 
-from policies.common.action_repr import to_goal_frame
-from policies.common.dataset import GOAL_DIM, PROPRIO_DIM
 from policies.common.normalize import Normalizer
 from policies.common.vision import ResNet18GN
+from policies.data.action_repr import to_goal_frame
+from policies.data.dataset import GOAL_DIM, PROPRIO_DIM
 
 CAMERAS = ("front_camera", "hand_camera")
 GOAL_SOURCES = ("keyframe", "instruction")
@@ -98,7 +98,7 @@ class InstructionEncoder(nn.Module):
 
 class ObsEncoder(nn.Module):
     """``goal_frame``: the proprioceptive TCP poses enter in the goal's frame (the model acts
-    in that frame, see ``policies.common.action_repr.ACTION_FRAMES``)."""
+    in that frame, see ``policies.data.action_repr.ACTION_FRAMES``)."""
 
     def __init__(self, cfg: ObsConfig, goal_frame: bool = False) -> None:
         super().__init__()

@@ -23,7 +23,6 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from policies.common.checkpoint import config_dict, load_file, save_checkpoint
-from policies.common.dataset import ChunkDataset, load_episodes, split_episodes
 from policies.common.diffusion import EMA
 from policies.common.distributed import (
     DistributedContext,
@@ -35,6 +34,7 @@ from policies.common.distributed import (
     shard_generator,
     shutdown,
 )
+from policies.data.dataset import ChunkDataset, load_episodes, split_episodes
 
 
 @dataclass

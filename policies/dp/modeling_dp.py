@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from policies.common.action_repr import ACTION_DIM
 from policies.common.chunk_model import ChunkDiffusionModel
 from policies.common.normalize import Normalizer
+from policies.data.action_repr import ACTION_DIM
 from policies.dp.configuration_dp import DPConfig
 
 

@@ -26,7 +26,7 @@ import h5py
 import numpy as np
 import torch
 
-from policies.common.dataset import demo_files
+from policies.data.dataset import demo_files
 from policies.keyframe.configuration_keyframe import KeyframeConfig
 
 KEYFRAME_NAMES = ("grasp", "place")

@@ -23,8 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from policies.common.action_repr import rot6d_to_matrix
 from policies.common.checkpoint import is_pretrained_folder, load_file, read_pretrained
+from policies.data.action_repr import rot6d_to_matrix
 from policies.keyframe.configuration_keyframe import KeyframeConfig
 from policies.keyframe.pointcloud import (
     PointCloud,

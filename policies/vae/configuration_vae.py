@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from policies.common.action_repr import ACTION_DIM, check_action_frame
+from policies.data.action_repr import ACTION_DIM, check_action_frame
 
 
 @dataclass
@@ -15,7 +15,7 @@ class VAETrainConfig:
     weight_decay: float = 1e-4
     val_fraction: float = 0.1  # held-out demos for the reconstruction report
     seed: int = 0
-    # Rigid chunk augmentation (policies.common.action_repr.rigid_augment): 0 = off, as in
+    # Rigid chunk augmentation (policies.data.action_repr.rigid_augment): 0 = off, as in
     # the paper. Few demos leave the pose space sparse; moved copies help held-out chunks.
     augment_shift: float = 0.0  # m, per axis
     augment_yaw_deg: float = 0.0
@@ -36,7 +36,7 @@ class VAEConfig:
     # pd_ee_pose track the recorded path within a few mm on average (see docs/policies.md).
     action_offset: int = 3
     # "world" (the paper) or "goal": chunks in the frame of the step's goal pose
-    # (policies.common.action_repr.ACTION_FRAMES); an LDP on this VAE acts in the same frame.
+    # (policies.data.action_repr.ACTION_FRAMES); an LDP on this VAE acts in the same frame.
     action_frame: str = "world"
     train: VAETrainConfig = field(default_factory=VAETrainConfig)
 

@@ -11,11 +11,11 @@ import torch
 from torch import nn
 from torch.utils.data import TensorDataset
 
-from policies.common.action_repr import rigid_augment
 from policies.common.checkpoint import config_dict
-from policies.common.dataset import action_chunks, load_episodes, split_episodes
 from policies.common.distributed import is_main_process
 from policies.common.training import FitSettings, RunConfig, fit, seed_everything
+from policies.data.action_repr import rigid_augment
+from policies.data.dataset import action_chunks, load_episodes, split_episodes
 from policies.vae.modeling_vae import ActionVAE, reconstruction_errors
 
 

@@ -113,7 +113,7 @@ def test_maniskill_tools_read_the_demos(generated) -> None:
 
 
 def test_policy_loader_reads_the_recorded_observations(generated) -> None:
-    from policies.common.dataset import load_episodes
+    from policies.data.dataset import load_episodes
 
     out, _ = generated
     (episode,) = load_episodes(out, cameras=("front_camera", "hand_camera"), image_size=64)

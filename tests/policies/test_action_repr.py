@@ -8,7 +8,7 @@ import torch
 from mani_skill.utils.geometry.rotation_conversions import euler_angles_to_matrix, random_rotations
 
 import fmb_tasks  # noqa: F401
-from policies.common.action_repr import (
+from policies.data.action_repr import (
     actions_to_pd_ee_pose,
     check_action_frame,
     from_goal_frame,

@@ -22,10 +22,10 @@ from lowlevel_tiny import OBS, dp_config, ldp_config, vae_config
 from fmb_tasks.envs.scene_builder import ROBOT_BASE_POSE
 from fmb_tasks.language import tokenize
 from policies.chunk_policy import ChunkPolicy
-from policies.common.action_repr import GRIP, GRIPPER_OPEN_WIDTH, pose_to_9d
 from policies.common.checkpoint import config_dict, read_checkpoint, save_checkpoint
-from policies.common.dataset import ChunkDataset, action_chunks, load_episodes
 from policies.common.executor import ExecutionConfig
+from policies.data.action_repr import GRIP, GRIPPER_OPEN_WIDTH, pose_to_9d
+from policies.data.dataset import ChunkDataset, action_chunks, load_episodes
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.hierarchical import (
     HierarchicalPolicy,

@@ -9,8 +9,8 @@ from lowlevel_tiny import OBS, SENSOR_SIZE, dp_config, ldp_config, vae_config
 
 import fmb_tasks  # noqa: F401
 from policies.common.checkpoint import build_model, config_dict, read_checkpoint, save_checkpoint
-from policies.common.dataset import ChunkDataset, action_chunks, load_episodes
 from policies.common.training import RunConfig
+from policies.data.dataset import ChunkDataset, action_chunks, load_episodes
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
 from policies.registry import make_policy
@@ -128,7 +128,7 @@ def test_goal_frame_model_trains_in_the_goal_frame_and_acts_in_the_world(episode
     chunk it predicts for a goal moved by 10 cm lands near the moved goal, not the old one."""
     from dataclasses import replace
 
-    from policies.common.action_repr import to_goal_frame
+    from policies.data.action_repr import to_goal_frame
 
     torch.manual_seed(0)
     vae_cfg = vae_config(action_frame="goal")

@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import Dataset
 
-from policies.common.action_repr import (
+from policies.data.action_repr import (
     check_action_frame,
     pose_to_9d,
     tcp_to_actions,

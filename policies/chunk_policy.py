@@ -19,7 +19,6 @@ import torch
 
 from policies.base import Policy
 from policies.common.checkpoint import build_model, read_checkpoint
-from policies.common.chunk_model import ChunkDiffusionModel
 from policies.common.ensemble import TemporalEnsembler
 from policies.common.executor import (
     AsyncChunkExecutor,
@@ -30,6 +29,7 @@ from policies.common.executor import (
 from policies.data.action_repr import GRIP, GRIPPER_OPEN_WIDTH, actions_to_pd_ee_pose, pose_to_9d
 from policies.data.dataset import preprocess_images, proprio_from_obs
 from policies.goal import GoalProvider, PlannerGoalProvider, make_goal_provider
+from policies.nn.chunk_model import ChunkDiffusionModel
 
 
 class ChunkPolicy(Policy):

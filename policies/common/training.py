@@ -23,7 +23,6 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from policies.common.checkpoint import config_dict, load_file, save_checkpoint
-from policies.common.diffusion import EMA
 from policies.common.distributed import (
     DistributedContext,
     ShardedBatchSampler,
@@ -35,6 +34,7 @@ from policies.common.distributed import (
     shutdown,
 )
 from policies.data.dataset import ChunkDataset, load_episodes, split_episodes
+from policies.nn.diffusion import EMA
 
 
 @dataclass

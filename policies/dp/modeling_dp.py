@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import torch
 
-from policies.common.chunk_model import ChunkDiffusionModel
-from policies.common.normalize import Normalizer
 from policies.data.action_repr import ACTION_DIM
 from policies.dp.configuration_dp import DPConfig
+from policies.nn.chunk_model import ChunkDiffusionModel
+from policies.nn.normalize import Normalizer
 
 
 class DiffusionPolicy(ChunkDiffusionModel):

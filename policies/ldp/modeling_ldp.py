@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import torch
 
-from policies.common.chunk_model import ChunkDiffusionModel
 from policies.ldp.configuration_ldp import LDPConfig
+from policies.nn.chunk_model import ChunkDiffusionModel
 from policies.vae.configuration_vae import VAEConfig
 from policies.vae.modeling_vae import ActionVAE
 

@@ -8,8 +8,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from policies.common.normalize import Normalizer
 from policies.data.action_repr import GRIP, POS, ROT, rotation_angle_deg
+from policies.nn.normalize import Normalizer
 from policies.vae.configuration_vae import VAEConfig
 
 

@@ -1,4 +1,4 @@
-"""policies.common.diffusion (on diffusers) against a compact reference of the hand-written
+"""policies.nn.diffusion (on diffusers) against a compact reference of the hand-written
 equations it replaced: schedule, add_noise, DDIM with and without clipping, EMA warm-up, and a
 tiny denoiser trained and sampled both ways."""
 
@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from policies.common.diffusion import EMA, NoiseScheduler
+from policies.nn.diffusion import EMA, NoiseScheduler
 
 
 # -- reference: the equations of the hand-written implementation -----------------------------

@@ -15,10 +15,10 @@ from typing import Literal
 import torch
 from torch import nn
 
-from policies.common.normalize import Normalizer
-from policies.common.vision import ResNet18GN
 from policies.data.action_repr import to_goal_frame
 from policies.data.dataset import GOAL_DIM, PROPRIO_DIM
+from policies.nn.normalize import Normalizer
+from policies.nn.vision import ResNet18GN
 
 CAMERAS = ("front_camera", "hand_camera")
 GOAL_SOURCES = ("keyframe", "instruction")

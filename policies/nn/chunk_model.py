@@ -10,11 +10,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from policies.common.diffusion import NoiseScheduler
-from policies.common.obs_encoder import ObsConfig, ObsEncoder
-from policies.common.unet1d import ConditionalUnet1D
 from policies.data.action_repr import check_action_frame, from_goal_frame, to_goal_frame
 from policies.data.dataset import Episode, action_chunks
+from policies.nn.diffusion import NoiseScheduler
+from policies.nn.obs_encoder import ObsConfig, ObsEncoder
+from policies.nn.unet1d import ConditionalUnet1D
 
 
 @dataclass

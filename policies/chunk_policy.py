@@ -19,17 +19,17 @@ import torch
 
 from policies.base import Policy
 from policies.common.checkpoint import build_model, read_checkpoint
-from policies.common.ensemble import TemporalEnsembler
-from policies.common.executor import (
+from policies.data.action_repr import GRIP, GRIPPER_OPEN_WIDTH, actions_to_pd_ee_pose, pose_to_9d
+from policies.data.dataset import preprocess_images, proprio_from_obs
+from policies.goal import GoalProvider, PlannerGoalProvider, make_goal_provider
+from policies.nn.chunk_model import ChunkDiffusionModel
+from policies.runtime.ensemble import TemporalEnsembler
+from policies.runtime.executor import (
     AsyncChunkExecutor,
     ExecutionConfig,
     ObservationHistory,
     check_execution_overrides,
 )
-from policies.data.action_repr import GRIP, GRIPPER_OPEN_WIDTH, actions_to_pd_ee_pose, pose_to_9d
-from policies.data.dataset import preprocess_images, proprio_from_obs
-from policies.goal import GoalProvider, PlannerGoalProvider, make_goal_provider
-from policies.nn.chunk_model import ChunkDiffusionModel
 
 
 class ChunkPolicy(Policy):

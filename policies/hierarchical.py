@@ -39,8 +39,8 @@ from policies.common.checkpoint import (
     is_pretrained_folder,
     read_pretrained_config,
 )
-from policies.common.executor import check_execution_overrides
 from policies.goal import side_grasp_quaternion
+from policies.runtime.executor import check_execution_overrides
 
 SPEC_TYPE = "hierarchical"
 SPEC_KEYS = ("policy_type", "keyframe", "low_level")  # required

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from policies.common.ensemble import TemporalEnsembler
-from policies.common.executor import AsyncChunkExecutor, ObservationHistory, elapsed_steps
 from policies.data.action_repr import GRIPPER_OPEN_WIDTH
+from policies.runtime.ensemble import TemporalEnsembler
+from policies.runtime.executor import AsyncChunkExecutor, ObservationHistory, elapsed_steps
 
 
 def _gram_schmidt(a1: np.ndarray, a2: np.ndarray) -> np.ndarray:

@@ -23,7 +23,6 @@ from fmb_tasks.envs.scene_builder import ROBOT_BASE_POSE
 from fmb_tasks.language import tokenize
 from policies.chunk_policy import ChunkPolicy
 from policies.common.checkpoint import config_dict, read_checkpoint, save_checkpoint
-from policies.common.executor import ExecutionConfig
 from policies.data.action_repr import GRIP, GRIPPER_OPEN_WIDTH, pose_to_9d
 from policies.data.dataset import ChunkDataset, action_chunks, load_episodes
 from policies.dp.modeling_dp import DiffusionPolicy
@@ -37,6 +36,7 @@ from policies.keyframe.configuration_keyframe import get_config
 from policies.keyframe.modeling_keyframe import KeyframePolicy
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
 from policies.registry import make_policy
+from policies.runtime.executor import ExecutionConfig
 
 # The keyframe cpu preset shrunk to a few ms per prediction (as in test_keyframe_policy).
 KEYFRAME_TINY = get_config("cpu").replace(image_size=16, patch_size=4, dim=32, heads=2,

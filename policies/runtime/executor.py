@@ -21,7 +21,7 @@ from typing import Any
 
 import torch
 
-from policies.common.ensemble import TemporalEnsembler
+from policies.runtime.ensemble import TemporalEnsembler
 
 
 @dataclass

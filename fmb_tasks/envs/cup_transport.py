@@ -4,9 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-import cv2
 import numpy as np
-import sapien
 import torch
 from mani_skill.agents.robots.panda.panda_wristcam import PandaWristCam
 from mani_skill.envs.sapien_env import BaseEnv
@@ -14,14 +12,12 @@ from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import common, sapien_utils
 from mani_skill.utils.registration import REGISTERED_ENVS, register
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
-from transforms3d.euler import euler2quat
 
 from fluid import DEFAULT_SCHEME as DEFAULT_LIQUID_SCHEME
-from fluid import SCHEMES as LIQUID_SCHEMES
 from fmb_tasks import metrics
 from fmb_tasks.assets.robot import ROBOT_VISUALS
 from fmb_tasks.env_ids import ENV_ID, ENV_VARIANTS, MAX_EPISODE_STEPS
-from fmb_tasks.envs.liquid import CupLiquid
+from fmb_tasks.envs.liquid import CupLiquid, check_liquid_kwargs
 from fmb_tasks.envs.scene_builder import (
     ROBOT_BASE_POSE,
     ROBOT_REST_QPOS,
@@ -128,13 +124,8 @@ class CupTransportEnv(BaseEnv):
             raise ValueError(f"unknown robot_visuals {robot_visuals!r}; valid: "
                              f"{list(ROBOT_VISUALS)}")
         self.robot_visuals = robot_visuals
-        if liquid_scheme not in LIQUID_SCHEMES:
-            raise ValueError(f"unknown liquid_scheme {liquid_scheme!r}; valid: "
-                             f"{list(LIQUID_SCHEMES)}")
+        check_liquid_kwargs(liquid_scheme, particle_spacing)
         self.liquid_scheme = liquid_scheme
-        if particle_spacing <= 0:
-            raise ValueError(f"particle_spacing must be a positive length in m, got "
-                             f"{particle_spacing}")
         self.split = split
         self.fluid_enabled = bool(fluid)
         self.particle_spacing = float(particle_spacing)
@@ -275,11 +266,7 @@ class CupTransportEnv(BaseEnv):
                 self.liquid = CupLiquid(self.num_envs, self.particle_spacing, device,
                                         sleep_after=self.fluid_sleep_after,
                                         scheme=self.liquid_scheme)
-            boxes = np.array([[*c.platform_center_xy, c.platform_height / 2, c.platform_half_size,
-                               c.platform_half_size, c.platform_height / 2]
-                              for c in self.episode_configs])
-            self.liquid.load(assets, boxes, self.scene_builder.liquid_masses,
-                             self.scene_builder.fill_heights)
+            self.liquid.load_scene(self.episode_configs, self.scene_builder)
         # A reset to saved env states skips _initialize_episode; keep the per-episode tensors
         # consistent with the scene that was just built in that case too.
         self._refresh_episode_tensors()
@@ -301,12 +288,8 @@ class CupTransportEnv(BaseEnv):
             self._accumulators[env_idx] = 0.0
             self.spill_fraction[env_idx] = 0.0
         if self.liquid is not None:
-            # Initial cup poses straight from the configs: on the GPU backend the new poses
-            # are not readable from the simulator until the next fetch.
-            poses = np.array([[*self.episode_configs[i].cup_xy, 0.0,
-                               *euler2quat(0, 0, self.episode_configs[i].cup_yaw)] for i in idx])
-            self.liquid.reset(poses, idx,
-                              np.array([self.scene_builder.fill_heights[i] for i in idx]))
+            self.liquid.reset_episodes([self.episode_configs[i] for i in idx], idx,
+                                       [self.scene_builder.fill_heights[i] for i in idx])
 
     def _refresh_episode_tensors(self) -> None:
         """Per-episode task values that may change without a scene rebuild: the goal position
@@ -338,12 +321,7 @@ class CupTransportEnv(BaseEnv):
         if self.liquid is None or not self.fluid_two_way or self.gpu_sim_enabled:
             # GPU: applying per-step forces needs PhysX's GPU force buffers; not done yet.
             return
-        body = self.cup._objs[0].find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
-        pose = self.cup.pose.raw_pose.cpu().numpy().astype(np.float64)
-        com = (body.entity_pose * body.cmass_local_pose).p
-        force, torque = self.liquid.sloshing_wrench(pose, np.asarray(com, np.float64)[None],
-                                                    1.0 / self.sim_freq)
-        body.add_force_torque(force[0].tolist(), torque[0].tolist())
+        self.liquid.apply_sloshing_wrench(self.cup, 1.0 / self.sim_freq)
 
     def _after_simulation_step(self) -> None:
         super()._after_simulation_step()
@@ -351,9 +329,8 @@ class CupTransportEnv(BaseEnv):
             return
         if self.gpu_sim_enabled:
             self.scene._gpu_fetch_all()
-        self.liquid.step(self.cup.pose.raw_pose.cpu().numpy(), 1.0 / self.sim_freq)
-        self.spill_fraction = torch.as_tensor(self.liquid.spilled_fraction(),
-                                              dtype=torch.float32, device=self.device)
+        self.spill_fraction = self.liquid.step_with_cup(self.cup, 1.0 / self.sim_freq,
+                                                        self.device)
 
     def _after_control_step(self) -> None:
         super()._after_control_step()
@@ -481,57 +458,13 @@ class CupTransportEnv(BaseEnv):
         images = super().render_rgb_array(camera_name)
         if self.liquid is None or images is None or len(self._human_render_cameras) != 1:
             return images
-        camera = next(iter(self._human_render_cameras.values()))
-        depth = camera.get_obs(rgb=False, depth=True, position=False,
-                               segmentation=False)["depth"]
-        return self._draw_liquid(images, depth, camera.get_params())
+        return self.liquid.draw_on_camera(images, next(iter(self._human_render_cameras.values())))
 
     def _get_obs_sensor_data(self, apply_texture_transforms: bool = True) -> dict:
         data = super()._get_obs_sensor_data(apply_texture_transforms)
-        if self.liquid is None or not self.liquid_in_sensors or not apply_texture_transforms:
-            return data
-        for name, images in data.items():
-            if "rgb" in images and "depth" in images:
-                images["rgb"] = self._draw_liquid(images["rgb"], images["depth"],
-                                                  self._sensors[name].get_params())
+        if self.liquid is not None and self.liquid_in_sensors and apply_texture_transforms:
+            self.liquid.draw_on_sensors(data, self._sensors)
         return data
-
-    def _draw_liquid(self, images: torch.Tensor, depth_mm: torch.Tensor,
-                     params: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Project the particles into a camera image with a depth test against the scene, so
-        liquid behind an opaque wall stays hidden and liquid seen over the rim or spilled shows.
-
-        ``images`` (E, H, W, 3) uint8, ``depth_mm`` (E, H, W, 1) in millimetres (ManiSkill's
-        convention), ``params`` the camera's ``get_params()`` (OpenCV extrinsics/intrinsics).
-        """
-        depth = depth_mm.cpu().numpy()[..., 0].astype(np.float64) / 1000.0
-        out = images.cpu().numpy().copy()
-        positions = self.liquid.positions()
-        height, width = depth.shape[1:]
-        for env in range(out.shape[0]):
-            points = positions[env][~np.isnan(positions[env, :, 0])]
-            extrinsic = params["extrinsic_cv"][env].cpu().numpy()
-            intrinsic = params["intrinsic_cv"][env].cpu().numpy()
-            cam = points @ extrinsic[:3, :3].T + extrinsic[:3, 3]
-            cam = cam[cam[:, 2] > 1e-3]
-            if not len(cam):
-                continue
-            uv = (cam @ intrinsic.T)[:, :2] / cam[:, 2:3]
-            u, v, z = uv[:, 0].astype(int), uv[:, 1].astype(int), cam[:, 2]
-            inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-            u, v, z = u[inside], v[inside], z[inside]
-            # Depth 0 means "nothing rendered there" (sky): nothing occludes the particle.
-            scene_depth = depth[env, v, u]
-            visible = (scene_depth == 0) | (z <= scene_depth + 0.5 * self.particle_spacing)
-            if not visible.any():
-                continue
-            radius = max(1, int(round(intrinsic[0, 0] * 0.5 * self.particle_spacing /
-                                      float(np.median(z[visible])))))
-            layer = out[env].copy()
-            for x, y in zip(u[visible], v[visible]):
-                cv2.circle(layer, (int(x), int(y)), radius, (60, 140, 235), -1)
-            out[env] = cv2.addWeighted(layer, 0.8, out[env], 0.2, 0)
-        return torch.as_tensor(out, device=images.device)
 
     # ------------------------------------------------------------------- state dicts --
     def get_state_dict(self, include_fluid: bool = True) -> dict:
@@ -542,52 +475,8 @@ class CupTransportEnv(BaseEnv):
         state["task"] = {"accumulators": self._accumulators.clone(),
                          "spill_fraction": self.spill_fraction[:, None].clone()}
         if self.liquid is not None and include_fluid:
-            state["fluid"] = self._fluid_state_per_env()
+            state["fluid"] = self.liquid.state_per_env(self.device)
         return state
-
-    def _fluid_state_per_env(self) -> dict[str, torch.Tensor]:
-        """The liquid's state as (num_envs, D) tensors, compact enough to record every step:
-        positions in float32, velocities in float16, flags as uint8. Per-solver scalars
-        (the CFL speed) are repeated for each env."""
-        out = {}
-        for key, value in self.liquid.state_dict().items():
-            value = np.asarray(value)
-            if value.shape[0] != self.num_envs:
-                value = np.broadcast_to(value.reshape(1, -1), (self.num_envs, value.size))
-            per_env = value.reshape(self.num_envs, -1)
-            if key == "velocities":
-                per_env = per_env.astype(np.float16)
-            elif per_env.dtype == np.bool_:
-                per_env = per_env.astype(np.uint8)
-            out[key] = torch.as_tensor(np.ascontiguousarray(per_env), device=self.device)
-        # Recorders store the liquid every few steps and zeros with stored == 0 in between.
-        out["stored"] = torch.ones((self.num_envs, 1), dtype=torch.uint8, device=self.device)
-        return out
-
-    def _load_fluid_state(self, saved: dict, env_idx: torch.Tensor | None) -> None:
-        rows = slice(None) if env_idx is None else env_idx.cpu().numpy()
-        merged = {}
-        stored = saved.get("stored")
-        if stored is not None and not np.asarray(torch.as_tensor(stored).cpu()).any():
-            return  # a step between the recorder's liquid keyframes: the liquid runs on
-        for key, template in self.liquid.state_dict().items():
-            template = np.asarray(template)
-            if key not in saved:
-                template = template.copy()
-                if key in CupLiquid.COUPLING_STATE_IF_MISSING:
-                    # The loaded rows' poses are not this env's: they get no history.
-                    template.reshape(self.num_envs, -1)[rows] = \
-                        CupLiquid.COUPLING_STATE_IF_MISSING[key]
-                merged[key] = template
-                continue
-            value = np.asarray(torch.as_tensor(saved[key]).cpu())
-            if template.shape[0] != self.num_envs:  # solver-wide scalar, repeated per env
-                merged[key] = value.reshape(-1, template.size).max(0).astype(template.dtype)
-                continue
-            per_env = template.reshape(self.num_envs, -1).copy()
-            per_env[rows] = value.reshape(per_env[rows].shape)
-            merged[key] = per_env.reshape(template.shape).astype(template.dtype)
-        self.liquid.load_state_dict(merged)
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None) -> None:
         super().set_state_dict(state, env_idx)
@@ -597,7 +486,7 @@ class CupTransportEnv(BaseEnv):
             # Older trajectory files hold only PhysX state; keep the running accumulators.
             return
         if self.liquid is not None and "fluid" in state:
-            self._load_fluid_state(state["fluid"], env_idx)
+            self.liquid.load_state_per_env(state["fluid"], env_idx)
         idx = slice(None) if env_idx is None else env_idx
         for key, target in (("accumulators", self._accumulators),
                             ("spill_fraction", self.spill_fraction)):

@@ -14,10 +14,10 @@ from mani_skill.utils.registration import REGISTERED_ENVS, register
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from fluid import DEFAULT_SCHEME as DEFAULT_LIQUID_SCHEME
-from fmb_tasks import metrics
 from fmb_tasks.assets.robot import ROBOT_VISUALS
 from fmb_tasks.env_ids import ENV_ID, ENV_VARIANTS, MAX_EPISODE_STEPS
 from fmb_tasks.envs.liquid import CupLiquid, check_liquid_kwargs
+from fmb_tasks.envs.running_metrics import Acc, accumulate
 from fmb_tasks.envs.scene_builder import (
     ROBOT_BASE_POSE,
     ROBOT_REST_QPOS,
@@ -36,22 +36,6 @@ SPILL_TOLERANCE = 0.05  # success needs less than 5% of the particles spilled (p
 UPRIGHT_TOLERANCE_DEG = 10.0  # a placed cup must stand within 10 deg of vertical
 PLACE_HEIGHT_TOLERANCE = 0.01  # m between the cup's outer bottom and the platform top
 CUP_REST_SPEED = 0.05  # m/s; a cup moving faster is not "resting" on the platform
-
-
-
-class Acc:
-    """Columns of the running episode metrics, ``(num_envs, SIZE)``, kept in the state dict
-    (``state["task"]["accumulators"]``) so that a replay from env states reproduces them."""
-
-    STEPS = 0  # control steps so far
-    OE = 1  # orientation error so far (rad s)
-    MAX_TILT = 2  # rad
-    JERK_SQ_SUM = 3  # sum of squared TCP jerk norms (m^2 / s^6)
-    JERK_COUNT = 4
-    EVER_GRASPED = 5  # 0 or 1
-    LAST_TILT = 6  # rad, the previous sample of the trapezoid
-    TCP_HISTORY = slice(7, 16)  # the last three TCP positions, oldest first (m)
-    SIZE = 16
 
 
 class CupTransportEnv(BaseEnv):
@@ -340,24 +324,8 @@ class CupTransportEnv(BaseEnv):
         self._accumulate_metrics(self.cup_tilt(), self.agent.tcp.pose.p)
 
     def _accumulate_metrics(self, tilt: torch.Tensor, tcp: torch.Tensor) -> None:
-        """Running OE (trapezoid), MTA and TS over control-step samples, with the one-step
-        formulas of ``fmb_tasks.metrics`` (whose series functions give the same numbers from
-        the ``info`` series of the same steps)."""
+        accumulate(self._accumulators, tilt, tcp, self.control_dt)
         acc = self._accumulators
-        dt = self.control_dt
-        steps = acc[:, Acc.STEPS]
-        has_prev = steps >= 1
-        increment = metrics.trapezoid(acc[:, Acc.LAST_TILT], tilt, dt)
-        acc[:, Acc.OE] += torch.where(has_prev, increment, 0.0)
-        acc[:, Acc.MAX_TILT] = torch.maximum(acc[:, Acc.MAX_TILT], tilt)
-        hist = acc[:, Acc.TCP_HISTORY].view(-1, 3, 3)  # oldest first
-        third = metrics.jerk(hist[:, 0], hist[:, 1], hist[:, 2], tcp, dt)
-        has_jerk = steps >= 3
-        acc[:, Acc.JERK_SQ_SUM] += torch.where(has_jerk, (third**2).sum(-1), 0.0)
-        acc[:, Acc.JERK_COUNT] += has_jerk.float()
-        acc[:, Acc.LAST_TILT] = tilt
-        acc[:, Acc.TCP_HISTORY] = torch.cat([hist[:, 1], hist[:, 2], tcp], dim=-1)
-        acc[:, Acc.STEPS] += 1
         if hasattr(self, "cup"):
             # The contact query is the costliest part of a state step; evaluate() of the same
             # step reuses it.

@@ -9,13 +9,14 @@ import torch
 from mani_skill.agents.robots.panda.panda_wristcam import PandaWristCam
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
-from mani_skill.utils import common, sapien_utils
+from mani_skill.utils import sapien_utils
 from mani_skill.utils.registration import REGISTERED_ENVS, register
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from fluid import DEFAULT_SCHEME as DEFAULT_LIQUID_SCHEME
 from fmb_tasks.assets.robot import ROBOT_VISUALS
 from fmb_tasks.env_ids import ENV_ID, ENV_VARIANTS, MAX_EPISODE_STEPS
+from fmb_tasks.envs.episode_selection import configs_for_seeds, requested_config_indices
 from fmb_tasks.envs.liquid import CupLiquid, check_liquid_kwargs
 from fmb_tasks.envs.running_metrics import Acc, accumulate
 from fmb_tasks.envs.scene_builder import (
@@ -29,7 +30,6 @@ from fmb_tasks.splits import (
     check_split,
     episode_config,
     instruction_one_hot,
-    num_configs,
 )
 
 SPILL_TOLERANCE = 0.05  # success needs less than 5% of the particles spilled (paper)
@@ -170,7 +170,7 @@ class CupTransportEnv(BaseEnv):
         env_idx = options.get("env_idx")
         targets = (list(range(self.num_envs)) if env_idx is None
                    else [int(i) for i in np.asarray(torch.as_tensor(env_idx).cpu())])
-        indices = self._requested_config_indices(seed, options, len(targets))
+        indices = requested_config_indices(self.split, seed, options, len(targets))
         self._pending_configs = {}
         if indices is not None:
             new = {e: episode_config(self.split, int(i)) for e, i in zip(targets, indices)}
@@ -185,38 +185,12 @@ class CupTransportEnv(BaseEnv):
             self._pending_configs = new
         return super().reset(seed=seed, options=options)
 
-    def _requested_config_indices(self, seed: Any, options: dict, count: int) -> list[int] | None:
-        total = num_configs(self.split)
-        if "config_index" in options:
-            raw = np.atleast_1d(np.asarray(options["config_index"], dtype=np.int64))
-            if raw.shape != (count,):
-                raise ValueError(f"config_index must be one index per reset env ({count}), "
-                                 f"got {raw.tolist()}")
-            for i in raw:
-                if not 0 <= i < total:
-                    raise ValueError(f"config index {int(i)} out of range for split "
-                                     f"{self.split!r}: valid indices are 0..{total - 1}")
-            return raw.tolist()
-        if seed is None:
-            return None
-        # Seeds may come as CUDA tensors (ManiSkill's batched GPU replay passes them so).
-        seeds = np.atleast_1d(np.asarray(common.to_numpy(seed)).astype(np.int64))
-        if seeds.size == 1 and count > 1:
-            # Same derivation as BaseEnv._set_episode_rng for a single seed and many envs.
-            extra = np.random.RandomState(int(seeds[0])).randint(2**31, size=(count - 1,))
-            seeds = np.concatenate([seeds, extra])
-        return (seeds % total).tolist()
-
-    def _configs_from_episode_seed(self) -> list[EpisodeConfig]:
-        total = num_configs(self.split)
-        return [episode_config(self.split, int(s) % total) for s in self._episode_seed]
-
     # ------------------------------------------------------------------ scene loading --
     def _load_agent(self, options: dict) -> None:
         super()._load_agent(options, ROBOT_BASE_POSE)
 
     def _load_scene(self, options: dict) -> None:
-        configs = self._configs_from_episode_seed()
+        configs = configs_for_seeds(self.split, self._episode_seed)
         for env, config in self._pending_configs.items():
             configs[env] = config
         self.episode_configs = configs

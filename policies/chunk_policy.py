@@ -18,7 +18,6 @@ from typing import Any
 import torch
 
 from policies.base import Policy
-from policies.common.checkpoint import build_model, read_checkpoint
 from policies.data.action_repr import GRIP, GRIPPER_OPEN_WIDTH, actions_to_pd_ee_pose, pose_to_9d
 from policies.data.dataset import preprocess_images, proprio_from_obs
 from policies.goal import GoalProvider, PlannerGoalProvider, make_goal_provider
@@ -30,6 +29,7 @@ from policies.runtime.executor import (
     ObservationHistory,
     check_execution_overrides,
 )
+from policies.training.checkpoint import build_model, read_checkpoint
 
 
 class ChunkPolicy(Policy):

@@ -9,7 +9,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from policies.common.checkpoint import (
+from policies.model_env import check_model_env
+from policies.training.checkpoint import (
     CONFIG_FILE,
     PRETRAINED_FORMAT,
     checkpoint_type,
@@ -18,7 +19,6 @@ from policies.common.checkpoint import (
     read_checkpoint,
     save_pretrained,
 )
-from policies.model_env import check_model_env
 
 EXPORTABLE_TYPES = ("ldp", "dp", "vae", "keyframe", "hierarchical")
 

@@ -33,14 +33,14 @@ import torch
 
 from policies.base import Policy
 from policies.chunk_policy import ChunkPolicy, load_chunk_policy
-from policies.common.checkpoint import (
+from policies.goal import side_grasp_quaternion
+from policies.runtime.executor import check_execution_overrides
+from policies.training.checkpoint import (
     checkpoint_config,
     checkpoint_type,
     is_pretrained_folder,
     read_pretrained_config,
 )
-from policies.goal import side_grasp_quaternion
-from policies.runtime.executor import check_execution_overrides
 
 SPEC_TYPE = "hierarchical"
 SPEC_KEYS = ("policy_type", "keyframe", "low_level")  # required

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from policies.common.checkpoint import CONFIG_FILE, is_pretrained_folder
+from policies.training.checkpoint import CONFIG_FILE, is_pretrained_folder
 
 #: The keys of a model's ``env`` block, named as ``EvalSettings``' fields.
 ENV_KEYS = ("obs_mode", "image_size", "control_mode", "liquid_scheme")

@@ -7,8 +7,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fmb_tasks.evaluation import EvalSettings, evaluate
-from policies.common.training import RunConfig
 from policies.registry import make_policy
+from policies.training.training import RunConfig
 
 
 def periodic_evaluation(run: RunConfig) -> Callable[[Path, int], dict[str, float]]:

@@ -48,7 +48,7 @@ def make_policy(name_or_checkpoint: str, **kwargs: Any) -> Policy:
     if path.suffix in (".pt", ".ckpt") or path.exists():
         if not path.exists():
             raise FileNotFoundError(f"checkpoint {path} does not exist")
-        from policies.common.checkpoint import checkpoint_type
+        from policies.training.checkpoint import checkpoint_type
 
         kind = checkpoint_type(path)
         if kind == "hierarchical":

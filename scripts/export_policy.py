@@ -46,8 +46,8 @@ class Args:
 def control_mode(checkpoint: Path) -> str | None:
     """The control mode the policy in ``checkpoint`` acts in (its class's); None for a part
     that does not act on its own (a VAE, a keyframe policy)."""
-    from policies.common.checkpoint import checkpoint_type
     from policies.registry import RUNNABLE_TYPES, make_policy
+    from policies.training.checkpoint import checkpoint_type
 
     if checkpoint_type(checkpoint) not in RUNNABLE_TYPES:
         return None

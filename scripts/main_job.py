@@ -17,9 +17,9 @@ from fmb_tasks import cli
 from fmb_tasks.evaluation import EvalSettings, evaluate
 from fmb_tasks.report import merge_tables
 from fmb_tasks.splits import EVAL_SPLITS, check_split
-from policies.common.checkpoint import checkpoint_type
 from policies.model_env import resolve_env
 from policies.registry import make_policy
+from policies.training.checkpoint import checkpoint_type
 
 REBUILD = "bash scripts/build_model.sh (data, training and export; see docs/model.md)"
 

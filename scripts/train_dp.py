@@ -11,10 +11,10 @@ from pathlib import Path
 import tyro
 
 from fmb_tasks import cli
-from policies.common.training import RunConfig, print_summary, train_policy
 from policies.dp.configuration_dp import DP_PRESETS, DPConfig
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.periodic_eval import periodic_evaluation
+from policies.training.training import RunConfig, print_summary, train_policy
 
 
 @dataclass

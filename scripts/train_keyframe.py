@@ -12,10 +12,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fmb_tasks import cli
-from policies.common.distributed import is_main_process
 from policies.keyframe.configuration_keyframe import get_config
 from policies.keyframe.dataset import load_samples
 from policies.keyframe.training import format_metrics, split_by_episode, train
+from policies.training.distributed import is_main_process
 
 
 @dataclass

@@ -12,11 +12,11 @@ from pathlib import Path
 import tyro
 
 from fmb_tasks import cli
-from policies.common.checkpoint import build_model, config_dict, read_checkpoint
-from policies.common.training import RunConfig, print_summary, train_policy
 from policies.ldp.configuration_ldp import LDP_PRESETS, LDPConfig
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
 from policies.periodic_eval import periodic_evaluation
+from policies.training.checkpoint import build_model, config_dict, read_checkpoint
+from policies.training.training import RunConfig, print_summary, train_policy
 
 
 @dataclass

@@ -11,7 +11,7 @@ from pathlib import Path
 import tyro
 
 from fmb_tasks import cli
-from policies.common.training import RunConfig, print_summary
+from policies.training.training import RunConfig, print_summary
 from policies.vae.configuration_vae import VAE_PRESETS, VAEConfig
 from policies.vae.training import train_vae
 

@@ -23,7 +23,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from policies.common.checkpoint import is_pretrained_folder, load_file, read_pretrained
 from policies.data.action_repr import rot6d_to_matrix
 from policies.keyframe.configuration_keyframe import KeyframeConfig
 from policies.keyframe.pointcloud import (
@@ -51,6 +50,7 @@ from policies.keyframe.rotation import (
     matrix_to_quat,
     quat_to_matrix,
 )
+from policies.training.checkpoint import is_pretrained_folder, load_file, read_pretrained
 
 PHASE_COUNT = 2
 GRIPPER_CLASSES = 2

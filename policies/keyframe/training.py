@@ -14,13 +14,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from policies.common.checkpoint import load_file
-from policies.common.distributed import is_main_process
-from policies.common.training import FitSettings, RunConfig, fit, seed_everything
 from policies.keyframe.configuration_keyframe import KeyframeConfig
 from policies.keyframe.dataset import KeyframeSample, collate
 from policies.keyframe.modeling_keyframe import POLICY_TYPE, KeyframePolicy
 from policies.keyframe.rotation import rotation_error_deg
+from policies.training.checkpoint import load_file
+from policies.training.distributed import is_main_process
+from policies.training.training import FitSettings, RunConfig, fit, seed_everything
 
 
 @torch.no_grad()
@@ -87,7 +87,7 @@ def train(config: KeyframeConfig, samples: Sequence[KeyframeSample], epochs: int
           progress: bool = False, log: Callable[[str], None] | None = None,
           grad_accumulation: int = 1) -> TrainResult:
     """Train on ``samples`` for ``epochs`` epochs with the shared loop
-    (``policies.common.training.fit``, data-parallel under ``torchrun``); checkpoint after
+    (``policies.training.training.fit``, data-parallel under ``torchrun``); checkpoint after
     every epoch to ``out_dir/last.pt`` (config, weights, optimiser, step) and resume from
     ``resume``."""
     if not samples:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from policies.common.training import PolicyTrainConfig, cpu_train, proprio_train
 from policies.nn.chunk_model import DiffusionConfig, small_diffusion
 from policies.nn.obs_encoder import ObsConfig, cpu_obs, proprio_obs
 from policies.runtime.executor import ExecutionConfig
+from policies.training.training import PolicyTrainConfig, cpu_train, proprio_train
 
 
 @dataclass

@@ -2,8 +2,8 @@
 
 from typing import Any
 
-from policies.common.checkpoint import from_dict
-from policies.common.model_types import register_model_type
+from policies.training.checkpoint import from_dict
+from policies.training.model_types import register_model_type
 
 
 def _build(config: dict[str, Any]):

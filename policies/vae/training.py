@@ -1,5 +1,5 @@
 """Training of the action autoencoder (scripts/train_vae.py) on the shared loop
-(``policies.common.training.fit``)."""
+(``policies.training.training.fit``)."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ import torch
 from torch import nn
 from torch.utils.data import TensorDataset
 
-from policies.common.checkpoint import config_dict
-from policies.common.distributed import is_main_process
-from policies.common.training import FitSettings, RunConfig, fit, seed_everything
 from policies.data.action_repr import rigid_augment
 from policies.data.dataset import action_chunks, load_episodes, split_episodes
+from policies.training.checkpoint import config_dict
+from policies.training.distributed import is_main_process
+from policies.training.training import FitSettings, RunConfig, fit, seed_everything
 from policies.vae.modeling_vae import ActionVAE, reconstruction_errors
 
 

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from policies.common.training import PolicyTrainConfig
 from policies.dp.configuration_dp import DPConfig
 from policies.ldp.configuration_ldp import LDPConfig
 from policies.nn.chunk_model import DiffusionConfig
 from policies.nn.obs_encoder import ObsConfig
+from policies.training.training import PolicyTrainConfig
 from policies.vae.configuration_vae import VAEConfig, VAETrainConfig
 
 SENSOR_SIZE = 32  # demo camera images (px): small keeps the recording fast

@@ -14,9 +14,9 @@ import torch
 from lowlevel_tiny import vae_config
 from torch.utils.data import TensorDataset
 
-from policies.common.checkpoint import load_file
-from policies.common.distributed import ShardedBatchSampler, shard_seed
-from policies.common.training import FitSettings, RunConfig, fit
+from policies.training.checkpoint import load_file
+from policies.training.distributed import ShardedBatchSampler, shard_seed
+from policies.training.training import FitSettings, RunConfig, fit
 from policies.vae.modeling_vae import ActionVAE
 
 REPO = Path(__file__).resolve().parents[2]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from policies.common.checkpoint import build_model, read_checkpoint
+from policies.training.checkpoint import build_model, read_checkpoint
 
 LOW_LEVEL = "models/fmb_hierarchy/low_level"
 

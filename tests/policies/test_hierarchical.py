@@ -22,7 +22,6 @@ from lowlevel_tiny import OBS, dp_config, ldp_config, vae_config
 from fmb_tasks.envs.scene_builder import ROBOT_BASE_POSE
 from fmb_tasks.language import tokenize
 from policies.chunk_policy import ChunkPolicy
-from policies.common.checkpoint import config_dict, read_checkpoint, save_checkpoint
 from policies.data.action_repr import GRIP, GRIPPER_OPEN_WIDTH, pose_to_9d
 from policies.data.dataset import ChunkDataset, action_chunks, load_episodes
 from policies.dp.modeling_dp import DiffusionPolicy
@@ -37,6 +36,7 @@ from policies.keyframe.modeling_keyframe import KeyframePolicy
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
 from policies.registry import make_policy
 from policies.runtime.executor import ExecutionConfig
+from policies.training.checkpoint import config_dict, read_checkpoint, save_checkpoint
 
 # The keyframe cpu preset shrunk to a few ms per prediction (as in test_keyframe_policy).
 KEYFRAME_TINY = get_config("cpu").replace(image_size=16, patch_size=4, dim=32, heads=2,
@@ -341,8 +341,8 @@ def test_exported_hierarchy_loads_from_safetensors_and_acts_the_same(checkpoints
     """A hierarchical spec exported to one pretrained folder (config.json + model.safetensors
     per part) runs through make_policy and gives the .pt files' actions; a corrupt weights
     file is one clear error naming it."""
-    from policies.common.checkpoint import WEIGHTS_FILE
     from policies.export import export_pretrained
+    from policies.training.checkpoint import WEIGHTS_FILE
 
     out = export_pretrained(checkpoints["spec"], tmp_path / "model",
                             manifest={"data": "tiny test demo"})

@@ -6,11 +6,11 @@ import pytest
 import torch
 from lowlevel_tiny import dp_config, ldp_config, vae_config
 
-from policies.common.checkpoint import build_model, config_dict, read_checkpoint, save_checkpoint
 from policies.data.action_repr import POS, ROT, matrix_to_rot6d
 from policies.data.dataset import GOAL_DIM, PROPRIO_DIM
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
+from policies.training.checkpoint import build_model, config_dict, read_checkpoint, save_checkpoint
 from policies.vae.modeling_vae import ActionVAE, reconstruction_errors
 
 

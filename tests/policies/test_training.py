@@ -8,12 +8,12 @@ import torch
 from lowlevel_tiny import OBS, SENSOR_SIZE, dp_config, ldp_config, vae_config
 
 import fmb_tasks  # noqa: F401
-from policies.common.checkpoint import build_model, config_dict, read_checkpoint, save_checkpoint
-from policies.common.training import RunConfig
 from policies.data.dataset import ChunkDataset, action_chunks, load_episodes
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
 from policies.registry import make_policy
+from policies.training.checkpoint import build_model, config_dict, read_checkpoint, save_checkpoint
+from policies.training.training import RunConfig
 from policies.vae.training import train_vae
 
 

@@ -1,7 +1,7 @@
 """The training loop behind scripts/train_{vae,ldp,dp,keyframe}.py: AdamW, cosine schedule with
 warm-up, EMA (policies), tqdm, TensorBoard when installed, checkpoints (``last.pt`` every
 ``save_every`` epochs and at the end) that hold everything needed to resume, and data
-parallelism over ``torchrun`` processes (``policies.common.distributed``)."""
+parallelism over ``torchrun`` processes (``policies.training.distributed``)."""
 
 from __future__ import annotations
 
@@ -22,8 +22,10 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from policies.common.checkpoint import config_dict, load_file, save_checkpoint
-from policies.common.distributed import (
+from policies.data.dataset import ChunkDataset, load_episodes, split_episodes
+from policies.nn.diffusion import EMA
+from policies.training.checkpoint import config_dict, load_file, save_checkpoint
+from policies.training.distributed import (
     DistributedContext,
     ShardedBatchSampler,
     barrier,
@@ -33,8 +35,6 @@ from policies.common.distributed import (
     shard_generator,
     shutdown,
 )
-from policies.data.dataset import ChunkDataset, load_episodes, split_episodes
-from policies.nn.diffusion import EMA
 
 
 @dataclass
@@ -175,7 +175,7 @@ class FitSettings:
 def fit(model: nn.Module, dataset: Dataset, collate_fn: Callable | None, settings: FitSettings,
         run: RunConfig) -> dict:
     """The one training loop: AdamW, cosine schedule with warm-up, optional EMA and gradient
-    clipping, data-parallel over ``torchrun`` processes (``policies.common.distributed``),
+    clipping, data-parallel over ``torchrun`` processes (``policies.training.distributed``),
     checkpoints to ``run.out/last.pt`` that resume exactly.  Returns the checkpoint path, the
     steps and epochs done and the loss of every step (the global batch's mean)."""
     ctx = init_distributed(run.device)

@@ -26,7 +26,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from policies.common.model_types import model_builder
+from policies.training.model_types import model_builder
 
 POLICY_TYPES = ("vae", "ldp", "dp")
 CONFIG_FILE = "config.json"

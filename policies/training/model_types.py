@@ -23,9 +23,10 @@ def register_model_type(policy_type: str, build: ModelBuilder) -> None:
 
 
 def model_builder(policy_type: str) -> ModelBuilder:
-    """The registered builder of ``policy_type``; a one-line error naming the valid types."""
-    import policies  # noqa: F401  (the package registers its model types on import)
+    """The registered builder of ``policy_type``; a one-line error naming the valid types.
 
+    The policy packages have registered by now: importing this module ran ``policies``'s
+    ``__init__``, which imports them."""
     if policy_type not in MODEL_TYPES:
         raise ValueError(f"unknown policy type {policy_type!r}; valid: {sorted(MODEL_TYPES)}")
     return MODEL_TYPES[policy_type]

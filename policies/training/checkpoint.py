@@ -26,9 +26,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from policies.training.model_types import model_builder
+from policies.training.model_types import MODEL_TYPES, model_builder
 
-POLICY_TYPES = ("vae", "ldp", "dp")
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 PRETRAINED_FORMAT = 1
@@ -142,13 +141,14 @@ def checkpoint_config(path: Path) -> dict[str, Any]:
 
 
 def read_checkpoint(path: Path) -> dict[str, Any]:
-    """A training checkpoint file or a pretrained folder of an LDP, DP or VAE."""
+    """A training checkpoint file or a pretrained folder of a registered model type (an LDP,
+    DP or VAE)."""
     path = Path(path)
     ckpt = read_pretrained(path) if is_pretrained_folder(path) else load_file(path)
-    if not isinstance(ckpt, dict) or ckpt.get("policy_type") not in POLICY_TYPES:
+    if not isinstance(ckpt, dict) or ckpt.get("policy_type") not in MODEL_TYPES:
         kind = ckpt.get("policy_type") if isinstance(ckpt, dict) else type(ckpt).__name__
         raise ValueError(f"checkpoint {path} holds policy type {kind!r}; valid: "
-                         f"{list(POLICY_TYPES)}")
+                         f"{sorted(MODEL_TYPES)}")
     missing = [k for k in ("config", "model") if k not in ckpt]
     if missing:
         raise ValueError(f"checkpoint {path} is incomplete: no {missing}")

@@ -1,14 +1,15 @@
 """Configuration of the raw-action Diffusion Policy baseline; ``DP_PRESETS`` holds the named
-ones, matching the LDP presets except for what is diffused."""
+ones, the LDP's presets (``policies.training.presets``) except for what is diffused."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from policies.nn.chunk_model import DiffusionConfig, small_diffusion
-from policies.nn.obs_encoder import ObsConfig, cpu_obs, proprio_obs
+from policies.nn.chunk_model import DiffusionConfig
+from policies.nn.obs_encoder import ObsConfig
 from policies.runtime.executor import ExecutionConfig
-from policies.training.training import PolicyTrainConfig, cpu_train, proprio_train
+from policies.training.presets import chunk_policy_presets
+from policies.training.training import PolicyTrainConfig
 
 
 @dataclass
@@ -23,11 +24,4 @@ class DPConfig:
     train: PolicyTrainConfig = field(default_factory=PolicyTrainConfig)
 
 
-DP_PRESETS: dict[str, DPConfig] = {
-    "paper": DPConfig(),
-    "cpu": DPConfig(obs=cpu_obs(), diffusion=small_diffusion(), train=cpu_train()),
-    # No cameras: the proprioceptive history and the goal pose alone (the keyframe goal
-    # carries where the cup is and where it goes), plus the goal relative to the hand.
-    # Trains in minutes on a CPU core, and a run needs no rendering (obs_mode state_dict).
-    "proprio": DPConfig(obs=proprio_obs(), diffusion=small_diffusion(), train=proprio_train()),
-}
+DP_PRESETS: dict[str, DPConfig] = chunk_policy_presets(DPConfig)

@@ -8,12 +8,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import tyro
-
 from fmb_tasks import cli
 from policies.dp.configuration_dp import DP_PRESETS, DPConfig
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.periodic_eval import periodic_evaluation
+from policies.training.cli import preset_cli, require_data
 from policies.training.training import RunConfig, print_summary, train_policy
 
 
@@ -27,8 +26,7 @@ class Args:
 
 
 def main(args: Args) -> None:
-    if not args.data:
-        raise ValueError("--data needs one or more demo .h5 files or folders")
+    require_data(args.data)
     cfg = args.dp
     model = DiffusionPolicy(cfg)
     result = train_policy(model, cfg, args.data, args.run, {},
@@ -37,6 +35,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    # The first argument names the preset; options override its fields.
-    cli.run(main, lambda: tyro.extras.overridable_config_cli(
-        {name: (f"the {name} configuration", Args(dp=cfg)) for name, cfg in DP_PRESETS.items()}))
+    cli.run(main, preset_cli(DP_PRESETS, lambda cfg: Args(dp=cfg)))

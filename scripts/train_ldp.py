@@ -9,13 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import tyro
-
 from fmb_tasks import cli
 from policies.ldp.configuration_ldp import LDP_PRESETS, LDPConfig
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
 from policies.periodic_eval import periodic_evaluation
 from policies.training.checkpoint import build_model, config_dict, read_checkpoint
+from policies.training.cli import preset_cli, require_data
 from policies.training.training import RunConfig, print_summary, train_policy
 
 
@@ -31,8 +30,7 @@ class Args:
 
 
 def main(args: Args) -> None:
-    if not args.data:
-        raise ValueError("--data needs one or more demo .h5 files or folders")
+    require_data(args.data)
     cfg = args.ldp
     vae_ckpt = read_checkpoint(args.vae)
     if vae_ckpt["policy_type"] != "vae":
@@ -47,6 +45,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    # The first argument names the preset; options override its fields.
-    cli.run(main, lambda: tyro.extras.overridable_config_cli(
-        {name: (f"the {name} configuration", Args(ldp=cfg)) for name, cfg in LDP_PRESETS.items()}))
+    cli.run(main, preset_cli(LDP_PRESETS, lambda cfg: Args(ldp=cfg)))

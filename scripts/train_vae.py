@@ -8,9 +8,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import tyro
-
 from fmb_tasks import cli
+from policies.training.cli import preset_cli, require_data
 from policies.training.training import RunConfig, print_summary
 from policies.vae.configuration_vae import VAE_PRESETS, VAEConfig
 from policies.vae.training import train_vae
@@ -26,8 +25,7 @@ class Args:
 
 
 def main(args: Args) -> None:
-    if not args.data:
-        raise ValueError("--data needs one or more demo .h5 files or folders")
+    require_data(args.data)
     cfg = args.vae
     result = train_vae(cfg, args.data, args.run)
     print_summary(result, reconstruction_on=result["reconstruction_on"],
@@ -35,6 +33,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    # The first argument names the preset; options override its fields.
-    cli.run(main, lambda: tyro.extras.overridable_config_cli(
-        {name: (f"the {name} configuration", Args(vae=cfg)) for name, cfg in VAE_PRESETS.items()}))
+    cli.run(main, preset_cli(VAE_PRESETS, lambda cfg: Args(vae=cfg)))

@@ -1,4 +1,5 @@
-"""Run-time queues: observation history, and latency-aware asynchronous chunk execution.
+"""Run-time queues: observation history, and latency-aware asynchronous chunk execution with
+its settings (:class:`ExecutionConfig`, which checkpoints carry and callers may override).
 
 In a real deployment the next chunk is inferred while the current one executes; when it
 arrives, the actions for control steps that passed during inference are stale and dropped,

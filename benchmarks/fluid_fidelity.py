@@ -21,13 +21,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import fluid
 from fluid import validation
 from fmb_tasks import cli
 
 DT = 0.005  # s, one step of the host (the env's physics step)
+# The columns of ``decay_columns``; benchmarks/reference_sph.py prints the same ones.
+DECAY_HEADER = f"{'f1 (Hz)':>8} {'theory':>7} {'error':>7} {'zeta':>6}"
 
 
 @dataclass
@@ -42,6 +44,29 @@ class Args:
     settle_seconds: float = 0.5  # s at rest before the measurements
     tilt: bool = True  # also measure the steady-acceleration surface tilt
     swirl: bool = False  # also measure the sheared swirl's decay rate
+
+
+class DecayFigures(Protocol):
+    """What ``decay_columns`` reads: a ``validation.Decay``, or a row that copied its figures."""
+
+    frequency_hz: float
+    theory_hz: float
+    damping_ratio: float
+    spilled_fraction: float
+
+    @property
+    def clean(self) -> bool: ...
+
+
+def decay_columns(decay: DecayFigures) -> str:
+    """f1, its theory, the error and zeta under ``DECAY_HEADER``; a decay that was not a damped
+    oscillation as unstable with its spilled fraction instead (its fitted figures mean
+    nothing)."""
+    if not decay.clean:
+        return f"{'unstable: spilled ' + format(decay.spilled_fraction, '.1%'):>31}"
+    error = decay.frequency_hz / decay.theory_hz - 1
+    return (f"{decay.frequency_hz:>8.2f} {decay.theory_hz:>7.2f} {error:>+7.1%} "
+            f"{decay.damping_ratio:>6.3f}")
 
 
 def _settled(args: Args, options: dict[str, Any]) -> fluid.LiquidSolver:
@@ -72,18 +97,14 @@ def main(args: Args) -> None:
         print(f"{name}: {decay} tilt {tilt:.2f} deg swirl {swirl:.3f} 1/s", flush=True)
     print(f"\ncylinder R = {args.radius * 100:.1f} cm, fill {args.fill * 100:.1f} cm, spacing "
           f"{args.spacing * 1000:.1f} mm, a = {args.acceleration} m/s^2")
-    print(f"{'variant':>28} {'f1 (Hz)':>8} {'theory':>7} {'error':>7} {'zeta':>6} "
-          f"{'viscous':>7} {'tilt (deg)':>10} {'theory':>7} {'swirl (1/s)':>11} {'viscous':>7}")
+    print(f"{'variant':>28} {DECAY_HEADER} {'viscous':>7} {'tilt (deg)':>10} {'theory':>7} "
+          f"{'swirl (1/s)':>11} {'viscous':>7}")
     theory_tilt = validation.surface_tilt_deg(args.acceleration)
     for name, d, tilt, swirl, viscosity in rows:
         zeta_theory = validation.viscous_damping_ratio(args.radius, args.fill, viscosity)
         swirl_theory = validation.viscous_swirl_rate(viscosity, args.fill)
-        error = d.frequency_hz / d.theory_hz - 1
-        decay = (f"{d.frequency_hz:>8.2f} {d.theory_hz:>7.2f} {error:>+7.1%} "
-                 f"{d.damping_ratio:>6.3f}" if d.clean else
-                 f"{'unstable: spilled ' + format(d.spilled_fraction, '.1%'):>31}")
-        print(f"{name:>28} {decay} {zeta_theory:>7.4f} {tilt:>10.2f} {theory_tilt:>7.2f} "
-              f"{swirl:>11.3f} {swirl_theory:>7.3f}")
+        print(f"{name:>28} {decay_columns(d)} {zeta_theory:>7.4f} {tilt:>10.2f} "
+              f"{theory_tilt:>7.2f} {swirl:>11.3f} {swirl_theory:>7.3f}")
 
 
 if __name__ == "__main__":

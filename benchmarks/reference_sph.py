@@ -395,6 +395,8 @@ def _worker(job: str, result: str) -> None:
 
 
 def main(args: Args) -> None:
+    from fluid_fidelity import DECAY_HEADER, decay_columns
+
     cylinders = [Cylinder.parse(text) for text in args.cylinders]
     for scheme in args.schemes:
         fluid.config_class(scheme)  # an unknown scheme fails here, before the long runs
@@ -411,14 +413,10 @@ def main(args: Args) -> None:
     print(f"\nspacing {args.spacing * 1000:.1f} mm, decay {args.seconds:g} s after a "
           f"{args.amplitude * 1000:g} mm move, a = {args.acceleration:g} m/s^2; wall time of "
           f"the decay and tilt runs over the liquid time they simulate")
-    print(f"{'cylinder':>18} {'solver':>26} {'particles':>9} {'f1 (Hz)':>8} {'theory':>7} "
-          f"{'error':>7} {'zeta':>6} {'tilt (deg)':>10} {'theory':>7} {'wall s/s':>8}")
+    print(f"{'cylinder':>18} {'solver':>26} {'particles':>9} {DECAY_HEADER} "
+          f"{'tilt (deg)':>10} {'theory':>7} {'wall s/s':>8}")
     for row in rows:
-        error = row.frequency_hz / row.theory_hz - 1
-        decay = (f"{row.frequency_hz:>8.2f} {row.theory_hz:>7.2f} {error:>+7.1%} "
-                 f"{row.damping_ratio:>6.3f}" if row.clean else
-                 f"{'unstable: spilled ' + format(row.spilled_fraction, '.1%'):>31}")
-        print(f"{row.cylinder:>18} {row.solver:>26} {row.particles:>9} {decay} "
+        print(f"{row.cylinder:>18} {row.solver:>26} {row.particles:>9} {decay_columns(row)} "
               f"{row.tilt_deg:>10.2f} {row.theory_tilt_deg:>7.2f} {row.wall_per_sim_s:>8.2f}")
     print(json.dumps({"spacing": args.spacing, "rows": [asdict(row) for row in rows]}))
 

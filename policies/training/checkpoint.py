@@ -19,6 +19,7 @@ import json
 import pickle
 import typing
 import zipfile
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -59,17 +60,34 @@ def save_pretrained(folder: Path, policy_type: str, config: dict[str, Any],
     return folder
 
 
+def _reason(error: BaseException) -> str:
+    """The first line of an error's message (its type where it has none), short enough for
+    the one line that reports it."""
+    text = str(error)
+    return (text.splitlines()[0] if text else type(error).__name__)[:160]
+
+
+def _read_exported(path: Path, read: Callable[[Path], Any],
+                   unreadable: tuple[type[Exception], ...], missing: str) -> Any:
+    """``read(path)`` of a file of a pretrained folder, or one error that says how to write it
+    again: FileNotFoundError ``missing`` where there is none, ValueError naming it where
+    ``read`` fails with one of ``unreadable``."""
+    if not path.is_file():
+        raise FileNotFoundError(missing)
+    try:
+        return read(path)
+    except unreadable as error:
+        raise ValueError(f"{path} is corrupt or truncated ({_reason(error)}); export the "
+                         f"model again") from None
+
+
 def read_pretrained_config(folder: Path) -> dict[str, Any]:
     folder = Path(folder)
     path = folder / CONFIG_FILE
-    if not path.is_file():
-        raise FileNotFoundError(f"{folder} is not a pretrained model folder: no {CONFIG_FILE} "
-                                f"(write one with python scripts/export_policy.py)")
-    try:
-        config = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"{path} is corrupt ({error.__class__.__name__}: "
-                         f"{str(error)[:120]}); export the model again") from None
+    config = _read_exported(
+        path, lambda p: json.loads(p.read_text()), (json.JSONDecodeError, UnicodeDecodeError),
+        f"{folder} is not a pretrained model folder: no {CONFIG_FILE} (write one with python "
+        f"scripts/export_policy.py)")
     if not isinstance(config, dict) or "policy_type" not in config:
         raise ValueError(f"{path} has no 'policy_type'; export the model again")
     return config
@@ -83,15 +101,10 @@ def read_pretrained(folder: Path) -> dict[str, Any]:
 
     folder = Path(folder)
     config = read_pretrained_config(folder)
-    weights = folder / WEIGHTS_FILE
-    if not weights.is_file():
-        raise FileNotFoundError(f"{folder} has no {WEIGHTS_FILE} (export the model again with "
-                                f"python scripts/export_policy.py)")
-    try:
-        tensors = load_safetensors(str(weights))
-    except (SafetensorError, OSError) as error:
-        raise ValueError(f"{weights} is corrupt or truncated ({str(error)[:160]}); export the "
-                         f"model again") from None
+    tensors = _read_exported(
+        folder / WEIGHTS_FILE, lambda p: load_safetensors(str(p)), (SafetensorError, OSError),
+        f"{folder} has no {WEIGHTS_FILE} (export the model again with python "
+        f"scripts/export_policy.py)")
     return {**config, "model": tensors}
 
 
@@ -113,13 +126,11 @@ def load_file(path: Path, mmap: bool = False) -> Any:
     try:
         return torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except pickle.UnpicklingError as error:
-        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
         raise ValueError(f"checkpoint {path} holds objects other than tensors and plain "
                          f"containers, which could run code when loaded; refusing it "
-                         f"({reason[:160]})") from None
+                         f"({_reason(error)})") from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError) as error:
-        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise ValueError(f"checkpoint {path} is corrupt or truncated ({reason[:160]}); "
+        raise ValueError(f"checkpoint {path} is corrupt or truncated ({_reason(error)}); "
                          f"retrain or copy it again") from None
 
 

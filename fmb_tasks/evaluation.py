@@ -29,7 +29,7 @@ from fmb_tasks.contact_sheet import snapshot_steps, thumbnail, write_strip
 from fmb_tasks.envs.cup_transport import SPILL_TOLERANCE
 from fmb_tasks.episode import EpisodeRun, first, recorded, run_episode
 from fmb_tasks.jobs import JsonlLog, check_backend, run_jobs
-from fmb_tasks.report import aggregate, markdown_table
+from fmb_tasks.report import aggregate, markdown_table, stored_settings
 from fmb_tasks.splits import EVAL_SPLITS, check_split, num_configs
 
 
@@ -45,7 +45,7 @@ class EvalSettings:
     liquid_scheme: str = DEFAULT_SCHEME  # the env's liquid solver (fluid.SCHEMES)
     # Camera resolution (px, square) of rgbd / pointcloud observations: a policy trained on
     # demos recorded at one size should be evaluated at it. None = the env's default (128).
-    image_size: int | None = None
+    camera_size: int | None = None
     # Keyword options for make_policy (e.g. goal="planner", ensemble=False, latency_s=0.1).
     policy_options: dict[str, Any] = field(default_factory=dict)
     # End a trial once its outcome cannot change (``Settle``): success held this many control
@@ -72,8 +72,8 @@ class EvalSettings:
         if self.settle_steps < 0:
             raise ValueError(f"settle_steps must be >= 0 (0: run max_steps), got "
                              f"{self.settle_steps}")
-        if self.image_size is not None and self.image_size < 16:
-            raise ValueError(f"image_size must be >= 16 px, got {self.image_size}")
+        if self.camera_size is not None and self.camera_size < 16:
+            raise ValueError(f"camera_size must be >= 16 px, got {self.camera_size}")
         if self.sim_backend != "physx_cpu":
             raise ValueError(f"sim_backend {self.sim_backend!r} is not supported by the "
                              "evaluation tool yet; valid: 'physx_cpu'")
@@ -191,8 +191,8 @@ def run_trial(job: _Job) -> EpisodeOutcome:
                   fluid=settings.fluid, liquid_scheme=settings.liquid_scheme,
                   max_episode_steps=settings.max_steps,
                   reconfiguration_freq=settings.reconfiguration_freq)
-    if settings.image_size is not None:
-        kwargs["sensor_configs"] = dict(width=settings.image_size, height=settings.image_size)
+    if settings.camera_size is not None:
+        kwargs["sensor_configs"] = dict(width=settings.camera_size, height=settings.camera_size)
     reset_kwargs = dict(seed=job.seed, options={"config_index": job.config_index})
     # With ignore_terminations (the default) success is judged when the trial ends: at
     # max_steps, as ManiSkill's evaluation does, or once the outcome is settled.
@@ -280,8 +280,9 @@ def evaluate(settings: EvalSettings, out: Path, make_policy: Callable[..., Any],
     out.mkdir(parents=True, exist_ok=True)
     settings_file = out / "settings.json"
     if settings_file.exists():
-        # A setting added after a run was made has its default there.
-        previous = SETTINGS_ADDED_LATER | json.loads(settings_file.read_text())
+        # A setting added after a run was made has its default there; a renamed one its
+        # value under today's name.
+        previous = SETTINGS_ADDED_LATER | stored_settings(json.loads(settings_file.read_text()))
         if previous != json.loads(json.dumps(asdict(settings))):
             raise ValueError(f"{out} holds a run with other settings ({previous}); "
                              "use another --out directory")

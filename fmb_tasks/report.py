@@ -170,6 +170,13 @@ def markdown_table(method: str, aggregates: dict[str, Any]) -> str:
 
 # Settings that only choose which trials a run holds: runs that differ in them still pool.
 POOLABLE = ("splits", "seeds", "num_configs")
+# Settings renamed since some runs were written: old name -> new name (read, never written).
+RENAMED_SETTINGS = {"image_size": "camera_size"}
+
+
+def stored_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """A run's stored settings under today's names."""
+    return {RENAMED_SETTINGS.get(k, k): v for k, v in settings.items()}
 
 
 def pooled_runs(result_files: list[Path],
@@ -193,7 +200,8 @@ def pooled_runs(result_files: list[Path],
         if "episodes" not in run:
             raise ValueError(f"{path} has no per-trial 'episodes' (not a results.json of "
                              f"scripts/eval.py?)")
-        settings = {k: v for k, v in run.get("settings", {}).items() if k not in POOLABLE}
+        settings = {k: v for k, v in stored_settings(run.get("settings", {})).items()
+                    if k not in POOLABLE}
         first, seen = protocol.setdefault(name, (Path(path), settings))
         for key in sorted(settings.keys() & seen.keys()):
             if settings[key] != seen[key]:

@@ -15,7 +15,9 @@ from typing import Any
 from policies.training.checkpoint import CONFIG_FILE, is_pretrained_folder
 
 #: The keys of a model's ``env`` block, named as ``EvalSettings``' fields.
-ENV_KEYS = ("obs_mode", "image_size", "control_mode", "liquid_scheme")
+ENV_KEYS = ("obs_mode", "camera_size", "control_mode", "liquid_scheme")
+#: Keys renamed since models were exported: old name -> new name (read, never written).
+RENAMED_ENV_KEYS = {"image_size": "camera_size"}
 OBS_MODES = ("state", "rgbd", "pointcloud", "rgb", "depth")
 
 
@@ -26,9 +28,9 @@ def check_model_env(env: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"unknown model env keys {unknown}; valid: {list(ENV_KEYS)}")
     if "obs_mode" in env and env["obs_mode"] not in OBS_MODES:
         raise ValueError(f"obs_mode {env['obs_mode']!r} is not one of {list(OBS_MODES)}")
-    size = env.get("image_size")
+    size = env.get("camera_size")
     if size is not None and (not isinstance(size, int) or size < 16):
-        raise ValueError(f"image_size must be an int >= 16 px or null, got {size!r}")
+        raise ValueError(f"camera_size must be an int >= 16 px or null, got {size!r}")
     return dict(env)
 
 
@@ -45,7 +47,7 @@ def env_from_demos(demos: Path) -> dict[str, Any]:
         kwargs = info.get("env_kwargs", {})
         sensors = kwargs.get("sensor_configs") or {}
         env = {"obs_mode": kwargs.get("obs_mode", "state"),
-               "image_size": sensors.get("width"),
+               "camera_size": sensors.get("width"),
                "liquid_scheme": kwargs.get("liquid_scheme")}
         return {k: v for k, v in env.items() if v is not None}
     raise ValueError(f"no ManiSkill trajectory .json with env_info in {demos} or "
@@ -59,7 +61,8 @@ def model_env(policy: str) -> dict[str, Any]:
     if not is_pretrained_folder(path):
         return {}
     config = json.loads((path / CONFIG_FILE).read_text())
-    return check_model_env(config.get("env", {}))
+    env = config.get("env", {})
+    return check_model_env({RENAMED_ENV_KEYS.get(k, k): v for k, v in env.items()})
 
 
 def resolve_env(policy: str, *, allow_other_liquid: bool = False,

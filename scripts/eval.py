@@ -46,7 +46,7 @@ class Args:
     benchmark's default (fluid.DEFAULT_SCHEME)."""
     allow_other_liquid: bool = False
     """Allow --liquid-scheme to differ from the model's training liquid (a transfer run)."""
-    image_size: int | None = None
+    camera_size: int | None = None
     """Camera resolution (px) of rgbd observations; default: the model's, else the env's 128."""
     settle_steps: int = 20
     """End a trial once its outcome is settled: success held this many control steps, or 5% of
@@ -76,13 +76,13 @@ def eval_settings(args: Args, splits: tuple[str, ...]) -> EvalSettings:
         raise FileNotFoundError(f"--policy {args.policy}: no such checkpoint or model folder; "
                                 f"registered policies: {', '.join(POLICIES)}")
     env = resolve_env(args.policy, allow_other_liquid=args.allow_other_liquid,
-                      obs_mode=args.obs_mode, image_size=args.image_size,
+                      obs_mode=args.obs_mode, camera_size=args.camera_size,
                       liquid_scheme=args.liquid_scheme)
     return EvalSettings(policy=args.policy, splits=splits, num_configs=args.num_configs,
                         seeds=tuple(args.seeds), obs_mode=env["obs_mode"] or "state",
                         max_steps=args.max_steps, fluid=args.fluid,
                         liquid_scheme=env["liquid_scheme"] or DEFAULT_SCHEME,
-                        image_size=env["image_size"], settle_steps=args.settle_steps,
+                        camera_size=env["camera_size"], settle_steps=args.settle_steps,
                         policy_options=parse_options(args.policy_option))
 
 

@@ -37,7 +37,7 @@ class Args:
     go into the model's config, so that evaluation needs no flags."""
     obs_mode: str | None = None
     """Observation mode the model reads (overrides the demos')."""
-    image_size: int | None = None
+    camera_size: int | None = None
     """Camera resolution (px, square) the model was trained at (overrides the demos')."""
     liquid_scheme: str | None = None
     """The liquid the model was trained on (overrides the demos')."""
@@ -61,7 +61,7 @@ def main(args: Args) -> None:
             raise FileNotFoundError(f"manifest {args.manifest} does not exist")
         manifest = json.loads(args.manifest.read_text())
     env = env_from_demos(args.demos) if args.demos is not None else {}
-    flags = {"obs_mode": args.obs_mode, "image_size": args.image_size,
+    flags = {"obs_mode": args.obs_mode, "camera_size": args.camera_size,
              "liquid_scheme": args.liquid_scheme}
     env.update({k: v for k, v in flags.items() if v is not None})
     if env:

@@ -64,14 +64,14 @@ def main(args: Args) -> None:
     # reads the scene, on the same liquid.
     model_env = resolve_env(str(args.model))
     liquid = model_env["liquid_scheme"] or DEFAULT_SCHEME
-    runs = [(str(args.model), model_env["obs_mode"] or "state", model_env["image_size"])]
+    runs = [(str(args.model), model_env["obs_mode"] or "state", model_env["camera_size"])]
     if args.expert:
         runs.append(("expert", "state", None))
     results = []
-    for policy, obs_mode, image_size in runs:
+    for policy, obs_mode, camera_size in runs:
         settings = EvalSettings(policy=policy, splits=splits, num_configs=args.configs_per_split,
                                 seeds=(args.seed,), obs_mode=obs_mode, fluid=True,
-                                liquid_scheme=liquid, image_size=image_size)
+                                liquid_scheme=liquid, camera_size=camera_size)
         out = args.out / Path(policy).name
         evaluate(settings, out, make_policy, num_workers=args.num_workers,
                  videos_per_split=args.videos_per_split)

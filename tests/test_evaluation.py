@@ -141,6 +141,13 @@ def test_merge_tables_pools_files_with_one_name_and_adds_seed_rows(tmp_path):
         json.dumps(json.loads(seed0.read_text()) | {"settings": {"liquid_scheme": "pbf"}}))
     with pytest.warns(UserWarning, match="different liquid_scheme: 'pbf' in .*'wcsph' in"):
         merge_tables([seed0, seed1], ["LDP", "LDP"])
+    # A run written before camera_size had its name is compared under today's name.
+    (tmp_path / "s0" / "results.json").write_text(
+        json.dumps(json.loads(seed0.read_text()) | {"settings": {"image_size": 64}}))
+    (tmp_path / "s1" / "results.json").write_text(
+        json.dumps(json.loads(seed1.read_text()) | {"settings": {"camera_size": 128}}))
+    with pytest.warns(UserWarning, match="different camera_size: 64 in .*128 in"):
+        merge_tables([seed0, seed1], ["LDP", "LDP"])
 
 
 def test_aggregate_records_leaves_unlogged_flags_unknown():
@@ -207,8 +214,8 @@ def test_bad_settings_raise():
         EvalSettings(policy="scripted", splits=("train",)).validate()
     with pytest.raises(ValueError, match="1..50"):
         EvalSettings(policy="scripted", num_configs=51).validate()
-    with pytest.raises(ValueError, match="image_size"):
-        EvalSettings(policy="scripted", image_size=8).validate()
+    with pytest.raises(ValueError, match="camera_size must be >= 16 px, got 8"):
+        EvalSettings(policy="scripted", camera_size=8).validate()
     with pytest.raises(ValueError, match="distinct seeds"):
         EvalSettings(policy="scripted", seeds=(0, 0)).validate()
     with pytest.raises(ValueError, match="physx_cpu"):
@@ -246,6 +253,9 @@ def test_smoke_all_splits_deterministic_and_resumable(tmp_path):
     log = tmp_path / "a" / "episodes.jsonl"
     lines_before = log.read_text().count("\n")
     log.write_text(log.read_text() + '{"split": "in_dom')
+    # A run stored before camera_size had its name resumes.
+    stored = tmp_path / "a" / "settings.json"
+    stored.write_text(stored.read_text().replace('"camera_size"', '"image_size"'))
     resumed = evaluate(settings, tmp_path / "a", make_policy, videos_per_split=0)
     assert log.read_text().count("\n") == lines_before
     assert json.dumps(resumed["aggregates"]) == json.dumps(first["aggregates"])
@@ -334,7 +344,7 @@ def test_failed_trials_keep_frames_and_make_a_contact_sheet(tmp_path):
     from fmb_tasks.evaluation import _WORKER_ENV
 
     settings = EvalSettings(policy="random", splits=("in_domain",), num_configs=1, seeds=(0,),
-                            fluid=False, max_steps=40, obs_mode="rgbd", image_size=32)
+                            fluid=False, max_steps=40, obs_mode="rgbd", camera_size=32)
     result = evaluate(settings, tmp_path / "eval", make_policy, videos_per_split=0,
                       failure_frames=3)
     # One worker runs in this process: its env has the requested camera resolution.

@@ -28,25 +28,25 @@ def test_the_shipped_model_describes_its_env_and_still_loads() -> None:
     from policies.registry import make_policy
 
     env = model_env(SHIPPED)
-    assert env == {"obs_mode": "rgbd", "image_size": 64, "control_mode": "pd_ee_pose",
+    assert env == {"obs_mode": "rgbd", "camera_size": 64, "control_mode": "pd_ee_pose",
                    "liquid_scheme": "pbf"}
     assert make_policy(SHIPPED).control_mode == env["control_mode"]
 
 
 def test_flags_left_out_take_the_models_values_and_registered_names_have_none(tmp_path):
-    model = _model(tmp_path, {"obs_mode": "rgbd", "image_size": 64, "liquid_scheme": "pbf"})
-    env = resolve_env(model, obs_mode=None, image_size=None, liquid_scheme=None)
-    assert env == {"obs_mode": "rgbd", "image_size": 64, "control_mode": None,
+    model = _model(tmp_path, {"obs_mode": "rgbd", "camera_size": 64, "liquid_scheme": "pbf"})
+    env = resolve_env(model, obs_mode=None, camera_size=None, liquid_scheme=None)
+    assert env == {"obs_mode": "rgbd", "camera_size": 64, "control_mode": None,
                    "liquid_scheme": "pbf"}
-    assert resolve_env(model, image_size=64)["image_size"] == 64  # agreeing is fine
+    assert resolve_env(model, camera_size=64)["camera_size"] == 64  # agreeing is fine
     assert resolve_env("expert", obs_mode="state")["obs_mode"] == "state"
     assert resolve_env("expert")["liquid_scheme"] is None
 
 
 def test_a_flag_that_contradicts_the_model_names_both_values(tmp_path):
-    model = _model(tmp_path, {"obs_mode": "rgbd", "image_size": 64, "liquid_scheme": "pbf"})
-    with pytest.raises(ValueError, match=r"--image-size 128 contradicts .*image_size=64"):
-        resolve_env(model, image_size=128)
+    model = _model(tmp_path, {"obs_mode": "rgbd", "camera_size": 64, "liquid_scheme": "pbf"})
+    with pytest.raises(ValueError, match=r"--camera-size 128 contradicts .*camera_size=64"):
+        resolve_env(model, camera_size=128)
     with pytest.raises(ValueError, match=r"--obs-mode 'state' contradicts .*'rgbd'"):
         resolve_env(model, obs_mode="state")
     with pytest.raises(ValueError, match="allow-other-liquid"):
@@ -58,8 +58,18 @@ def test_a_flag_that_contradicts_the_model_names_both_values(tmp_path):
 def test_a_bad_env_block_is_one_line(tmp_path):
     with pytest.raises(ValueError, match="unknown model env keys"):
         model_env(_model(tmp_path, {"camera": 64}))
-    with pytest.raises(ValueError, match="image_size must be"):
-        model_env(_model(tmp_path, {"image_size": 4}, name="small"))
+    with pytest.raises(ValueError, match=r"camera_size must be an int >= 16 px or null, got 4"):
+        model_env(_model(tmp_path, {"camera_size": 4}, name="small"))
+    # A model exported before camera_size had its name: the old key, the same checks.
+    with pytest.raises(ValueError, match=r"camera_size must be an int >= 16 px or null, got 4"):
+        model_env(_model(tmp_path, {"image_size": 4}, name="old_small"))
+
+
+def test_a_model_exported_with_the_old_image_size_key_still_loads(tmp_path):
+    model = _model(tmp_path, {"obs_mode": "rgbd", "image_size": 64, "liquid_scheme": "pbf"})
+    assert model_env(model) == {"obs_mode": "rgbd", "camera_size": 64, "liquid_scheme": "pbf"}
+    with pytest.raises(ValueError, match=r"--camera-size 128 contradicts .*camera_size=64"):
+        resolve_env(model, camera_size=128)
 
 
 def test_env_from_demos_reads_the_recorded_env_kwargs(tmp_path):
@@ -69,7 +79,7 @@ def test_env_from_demos_reads_the_recorded_env_kwargs(tmp_path):
         "obs_mode": "rgbd", "liquid_scheme": "wcsph", "control_mode": "pd_joint_pos",
         "sensor_configs": {"width": 48, "height": 48}}}}
     (episodes / "ep_00000.json").write_text(json.dumps(info))
-    assert env_from_demos(tmp_path) == {"obs_mode": "rgbd", "image_size": 48,
+    assert env_from_demos(tmp_path) == {"obs_mode": "rgbd", "camera_size": 48,
                                         "liquid_scheme": "wcsph"}
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -81,11 +91,11 @@ def test_env_from_demos_reads_the_recorded_env_kwargs(tmp_path):
 
 def test_eval_cli_rejects_a_contradicting_flag_before_any_env_starts() -> None:
     out = subprocess.run([sys.executable, "scripts/eval.py", "--policy", SHIPPED,
-                          "--image-size", "128", "--num-configs", "1"],
+                          "--camera-size", "128", "--num-configs", "1"],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode != 0 and "Traceback" not in out.stderr, out.stderr[-2000:]
     last = out.stderr.strip().splitlines()[-1]
-    assert "contradicts" in last and "128" in last and "image_size=64" in last, last
+    assert "contradicts" in last and "128" in last and "camera_size=64" in last, last
     assert "eval " not in out.stderr  # no progress bar started
 
 

@@ -43,7 +43,7 @@ class Args:
     """Episode i uses config i % num_configs(split) and seed seed + i."""
     obs_mode: str = "rgbd"
     """Observations recorded with each demo: state, state_dict, rgbd or pointcloud."""
-    image_size: int = 64
+    camera_size: int = 64
     """Camera resolution (square) for rgbd and pointcloud: 64, 128 or 256."""
     fluid_state_every: int = 10
     """Control steps between stored liquid states (1: every step)."""
@@ -75,7 +75,7 @@ def main(args: Args) -> None:
                                   judge=args.judge,
                                   judge_url=args.judge_url, judge_model=args.judge_model,
                                   judge_timeout=args.judge_timeout, obs_mode=args.obs_mode,
-                                  image_size=args.image_size,
+                                  camera_size=args.camera_size,
                                   fluid_state_every=args.fluid_state_every,
                                   save_video=args.save_video)
     settings.validate()

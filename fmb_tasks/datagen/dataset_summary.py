@@ -72,9 +72,11 @@ def summarize_dataset(folder: Path) -> dict[str, Any]:
 
 def format_summary(summary: dict[str, Any]) -> str:
     settings = summary.get("settings") or {}
+    # Datasets made before camera_size had its name store it as image_size.
+    size = settings.get("camera_size", settings.get("image_size"))
     lines = [f"dataset   {summary['folder']}",
              f"split     {summary['split']}   obs {settings.get('obs_mode')} "
-             f"{settings.get('image_size')}px   filter {settings.get('filter')}   "
+             f"{size}px   filter {settings.get('filter')}   "
              f"judge {settings.get('judge')}",
              f"demos     {summary['demos']} accepted of {summary['episodes']} episodes",
              f"rate      {summary['demos_per_worker_hour']:.0f} demos per worker-hour "

@@ -72,13 +72,13 @@ class GenerationSettings:
     max_executions: int = 3  # screened executions per episode before giving up
     particle_spacing: float = 0.005
     obs_mode: str = "rgbd"  # observations recorded with each accepted demo
-    image_size: int = 64  # both cameras, square (rgbd and pointcloud)
+    camera_size: int = 64  # both cameras, square (rgbd and pointcloud)
     fluid_state_every: int = 10  # control steps between stored liquid states
     save_video: bool = False
 
     def validate(self) -> None:
         check_split(self.split)
-        check_obs_mode(self.obs_mode, self.image_size)
+        check_obs_mode(self.obs_mode, self.camera_size)
         if self.num_episodes < 1:
             raise ValueError(f"num_episodes must be >= 1, got {self.num_episodes}")
         if self.judge not in JUDGES:
@@ -99,10 +99,14 @@ class GenerationSettings:
                                       particle_spacing=self.particle_spacing,
                                       max_episode_steps=300)
         if self.obs_mode in ("rgbd", "pointcloud"):
-            kwargs["sensor_configs"] = dict(width=self.image_size, height=self.image_size)
+            kwargs["sensor_configs"] = dict(width=self.camera_size, height=self.camera_size)
         if self.save_video:
             kwargs["render_mode"] = "rgb_array"
         return kwargs
+
+
+# Settings renamed since some datasets were made: old name -> new name (read, never written).
+RENAMED_SETTINGS = {"image_size": "camera_size"}
 
 
 @dataclass
@@ -346,7 +350,7 @@ def merge_episodes(out: Path, logs: list[EpisodeLog]) -> Path | None:
 
 def default_out(settings: GenerationSettings) -> Path:
     """``$FMB_DATA_DIR/demos/<split>-<obs mode>[-<size>][-kinematic][-joint][-unfiltered]``."""
-    size = f"-{settings.image_size}" if settings.obs_mode in ("rgbd", "pointcloud") else ""
+    size = f"-{settings.camera_size}" if settings.obs_mode in ("rgbd", "pointcloud") else ""
     timing = "-kinematic" if settings.carry_timing == "kinematic" else ""
     timing += "-joint" if settings.carry_path == "joint" else ""
     screens = "" if settings.filter else "-unfiltered"
@@ -358,8 +362,10 @@ def _check_settings(out: Path, settings: GenerationSettings) -> None:
     manifest = data_home.read_manifest(out)
     if manifest is None:
         return
-    # A setting added after a dataset was made has its default there.
-    previous = json.loads(json.dumps(asdict(GenerationSettings()))) | manifest["settings"]
+    # A setting added after a dataset was made has its default there; a renamed one its
+    # value under today's name.
+    stored = {RENAMED_SETTINGS.get(k, k): v for k, v in manifest["settings"].items()}
+    previous = json.loads(json.dumps(asdict(GenerationSettings()))) | stored
     mine = json.loads(json.dumps(asdict(settings)))
     changed = sorted(k for k in mine if k != "num_episodes" and previous.get(k) != mine[k])
     if changed:

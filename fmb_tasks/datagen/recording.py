@@ -28,17 +28,17 @@ import numpy as np
 import torch
 
 OBS_MODES = ("state", "state_dict", "rgbd", "pointcloud")
-IMAGE_SIZES = (64, 128, 256)
+CAMERA_SIZES = (64, 128, 256)
 # Datasets that hold images or the liquid: gzip after byte shuffling, one chunk per few steps.
 _COMPRESSION = dict(compression="gzip", compression_opts=4, shuffle=True)
 
 
-def check_obs_mode(obs_mode: str, image_size: int) -> None:
+def check_obs_mode(obs_mode: str, camera_size: int) -> None:
     if obs_mode not in OBS_MODES:
         raise ValueError(f"unknown obs mode {obs_mode!r}; valid: {', '.join(OBS_MODES)}")
-    if image_size not in IMAGE_SIZES:
-        raise ValueError(f"unsupported image size {image_size}; valid: "
-                         f"{', '.join(map(str, IMAGE_SIZES))}")
+    if camera_size not in CAMERA_SIZES:
+        raise ValueError(f"unsupported camera_size {camera_size}; valid: "
+                         f"{', '.join(map(str, CAMERA_SIZES))}")
 
 
 def _to_numpy(tree: Any) -> Any:

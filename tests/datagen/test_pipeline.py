@@ -23,7 +23,7 @@ from fmb_tasks.datagen.timing import TimedPath
 
 # Coarser liquid than the default keeps the test quick; the pipeline is the same.
 SETTINGS = GenerationSettings(split="train", num_episodes=1, seed=0, particle_spacing=0.007,
-                              obs_mode="rgbd", image_size=64, fluid_state_every=10)
+                              obs_mode="rgbd", camera_size=64, fluid_state_every=10)
 
 
 @pytest.fixture(scope="module")
@@ -96,6 +96,26 @@ def test_carry_settings_name_their_folder_and_old_datasets_still_resume(tmp_path
     pipeline._check_settings(tmp_path, SETTINGS)
     with pytest.raises(ValueError, match=r"different settings \(carry_timing\)"):
         pipeline._check_settings(tmp_path, replace(SETTINGS, carry_timing="kinematic"))
+    # One made before camera_size had its name resumes under it, and is told apart by it.
+    old = json.loads(json.dumps(asdict(SETTINGS)))
+    old["image_size"] = old.pop("camera_size")
+    (tmp_path / "manifest.json").write_text(json.dumps({"settings": old}))
+    pipeline._check_settings(tmp_path, SETTINGS)
+    with pytest.raises(ValueError, match=r"different settings \(camera_size\)"):
+        pipeline._check_settings(tmp_path, replace(SETTINGS, camera_size=128))
+    with pytest.raises(ValueError, match="unsupported camera_size 100; valid: 64, 128, 256"):
+        replace(SETTINGS, camera_size=100).validate()
+
+
+def test_summary_names_the_camera_size_of_old_and_new_datasets() -> None:
+    from fmb_tasks.datagen.dataset_summary import format_summary
+
+    base = dict(folder="d", split="train", demos=1, episodes=1, demos_per_worker_hour=1.0,
+                seconds_per_episode=1.0, bytes_on_disk=1, megabytes_per_demo=1.0, commits=[],
+                missing_files=[], funnel=[], stage_seconds_per_episode={}, observations={})
+    for settings in ({"obs_mode": "rgbd", "camera_size": 128},
+                     {"obs_mode": "rgbd", "image_size": 128}):
+        assert "obs rgbd 128px" in format_summary({**base, "settings": settings})
 
 
 def test_maniskill_tools_read_the_demos(generated) -> None:

@@ -86,7 +86,7 @@ class ChunkPolicy(Policy):
         for cam, history in self.images.items():
             data = obs["sensor_data"][cam]
             depth = data["depth"].cpu() if cfg.use_depth else None
-            history.push(preprocess_images(data["rgb"].cpu(), depth, cfg.image_size))
+            history.push(preprocess_images(data["rgb"].cpu(), depth, cfg.input_size))
         extra = obs["extra"]
         self.proprio.push(proprio_from_obs(extra["tcp_pose"].cpu().float(),
                                            obs["agent"]["qpos"].cpu().float()))

@@ -55,8 +55,8 @@ def _fitted(model, device: str):
 def _batch(model, device: str) -> dict[str, torch.Tensor]:
     cfg = model.obs_cfg
     channels = 4 if cfg.use_depth else 3
-    batch = {f"image.{cam}": torch.rand(1, cfg.n_obs_steps, channels, cfg.image_size,
-                                        cfg.image_size) for cam in cfg.cameras}
+    batch = {f"image.{cam}": torch.rand(1, cfg.n_obs_steps, channels, cfg.input_size,
+                                        cfg.input_size) for cam in cfg.cameras}
     batch["proprio"] = torch.randn(1, cfg.proprio_history, PROPRIO_DIM)
     batch["goal"] = torch.randn(1, GOAL_DIM)
     return {k: v.to(device) for k, v in batch.items()}

@@ -107,7 +107,7 @@ def demo_files(paths: str | Path | Iterable[str | Path]) -> list[Path]:
 
 
 def load_episodes(paths: list[Path] | Path, action_offset: int = 1, cameras: tuple[str, ...] = (),
-                  image_size: int = 128, use_depth: bool = True,
+                  input_size: int = 128, use_depth: bool = True,
                   splits: tuple[str, ...] | None = None,
                   instructions: bool = False) -> list[Episode]:
     """All episodes of the given files/folders; images only for the named ``cameras``;
@@ -128,7 +128,7 @@ def load_episodes(paths: list[Path] | Path, action_offset: int = 1, cameras: tup
                     continue
                 key = f"traj_{info['episode_id']}"
                 episodes.append(_read_episode(f[key], info, f"{path}:{key}", action_offset,
-                                              cameras, image_size, use_depth, split,
+                                              cameras, input_size, use_depth, split,
                                               instructions))
     if not episodes:
         raise ValueError(f"no episodes (splits={splits}) in {paths}")
@@ -136,7 +136,7 @@ def load_episodes(paths: list[Path] | Path, action_offset: int = 1, cameras: tup
 
 
 def _read_episode(group: h5py.Group, info: dict, name: str, action_offset: int,
-                  cameras: tuple[str, ...], image_size: int, use_depth: bool,
+                  cameras: tuple[str, ...], input_size: int, use_depth: bool,
                   split: str, instructions: bool = False) -> Episode:
     keyframes = _keyframes(info, name)
     obs = group.get("obs")
@@ -161,7 +161,7 @@ def _read_episode(group: h5py.Group, info: dict, name: str, action_offset: int,
         data = obs["sensor_data"][cam]
         rgb = torch.as_tensor(data["rgb"][:])
         depth = torch.as_tensor(data["depth"][:].astype(np.float32)) if use_depth else None
-        images[cam] = preprocess_images(rgb, depth, image_size).half()
+        images[cam] = preprocess_images(rgb, depth, input_size).half()
     tokens = _instruction_tokens(obs, info, name) if instructions else None
     return Episode(name=name, actions=actions, proprio=proprio_from_obs(tcp, qpos), goal=goal,
                    split=split, images=images, instruction_tokens=tokens)

@@ -10,7 +10,7 @@ downloaded here)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import torch
 from torch import nn
@@ -27,7 +27,7 @@ GOAL_SOURCES = ("keyframe", "instruction")
 @dataclass
 class ObsConfig:
     cameras: tuple[str, ...] = CAMERAS
-    image_size: int = 128
+    input_size: int = 128  # network image input (px, square); camera frames are resized to it
     use_depth: bool = True
     n_obs_steps: int = 4  # image frames
     proprio_history: int = 20  # proprioceptive steps (the paper's ablation: 4, 12, 20)
@@ -40,6 +40,8 @@ class ObsConfig:
     # Also the goal relative to the current TCP pose (goal minus pose, 9-D): "how far, which
     # way" directly, instead of two absolute poses the network must subtract itself.
     goal_delta: bool = False
+    # Old field name -> new, for configs saved before a rename (``checkpoint.from_dict``).
+    RENAMED_FIELDS: ClassVar[dict[str, str]] = {"image_size": "input_size"}
 
     def validate(self) -> None:
         if self.goal_source not in GOAL_SOURCES:
@@ -50,7 +52,7 @@ class ObsConfig:
             # No cameras is valid: proprioception and the goal alone.
             raise ValueError(f"cameras {list(self.cameras)} invalid; valid: a subset of "
                              f"{list(CAMERAS)}")
-        for name in ("image_size", "n_obs_steps", "proprio_history", "vision_width",
+        for name in ("input_size", "n_obs_steps", "proprio_history", "vision_width",
                      "instruction_dim"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -58,13 +60,13 @@ class ObsConfig:
 
 def cpu_obs() -> ObsConfig:
     """Both cameras at 64x64, a quarter-width ResNet-18 (the CPU presets)."""
-    return ObsConfig(image_size=64, n_obs_steps=4, vision_width=16, vision_feature_dim=64,
+    return ObsConfig(input_size=64, n_obs_steps=4, vision_width=16, vision_feature_dim=64,
                      num_keypoints=16)
 
 
 def proprio_obs() -> ObsConfig:
     """No cameras: proprioceptive history, the goal and the goal relative to the hand."""
-    return ObsConfig(cameras=(), image_size=64, n_obs_steps=1, goal_delta=True)
+    return ObsConfig(cameras=(), input_size=64, n_obs_steps=1, goal_delta=True)
 
 
 class InstructionEncoder(nn.Module):

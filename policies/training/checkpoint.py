@@ -182,8 +182,12 @@ def config_dict(**configs: Any) -> dict[str, Any]:
 
 
 def from_dict(cls: type, data: dict[str, Any]) -> Any:
-    """Rebuild a (nested) config dataclass from ``dataclasses.asdict`` output."""
+    """Rebuild a (nested) config dataclass from ``dataclasses.asdict`` output. A class's
+    ``RENAMED_FIELDS`` (old name -> new name) lets configs saved before a rename load: keys
+    that are not fields are skipped, so an old name would otherwise fall back silently to the
+    default."""
     hints = typing.get_type_hints(cls)
+    data = {getattr(cls, "RENAMED_FIELDS", {}).get(k, k): v for k, v in data.items()}
     kwargs = {}
     for f in dataclasses.fields(cls):
         if f.name not in data:

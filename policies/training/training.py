@@ -321,7 +321,7 @@ def train_policy(model, cfg, data: list[Path], run: RunConfig, extra_config: dic
     seed_everything(tc.seed)
     obs = cfg.obs
     episodes = load_episodes(data, action_offset=model.action_offset, cameras=obs.cameras,
-                             image_size=obs.image_size, use_depth=obs.use_depth,
+                             input_size=obs.input_size, use_depth=obs.use_depth,
                              instructions=obs.goal_source == "instruction")
     train_eps, _ = split_episodes(episodes, tc.val_fraction, tc.seed)
     resume_from = run.resume_checkpoint()

@@ -136,7 +136,7 @@ def test_policy_loader_reads_the_recorded_observations(generated) -> None:
     from policies.data.dataset import load_episodes
 
     out, _ = generated
-    (episode,) = load_episodes(out, cameras=("front_camera", "hand_camera"), image_size=64)
+    (episode,) = load_episodes(out, cameras=("front_camera", "hand_camera"), input_size=64)
     meta = json.loads((out / "trajectory.json").read_text())
     steps = meta["episodes"][0]["elapsed_steps"]
     assert episode.length == steps

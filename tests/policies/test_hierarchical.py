@@ -60,7 +60,7 @@ def one_torch_thread():
 @pytest.fixture(scope="module")
 def episodes(demo_file):
     return load_episodes(demo_file, action_offset=3, cameras=OBS.cameras,
-                         image_size=OBS.image_size, use_depth=True, instructions=True)
+                         input_size=OBS.input_size, use_depth=True, instructions=True)
 
 
 def _low_level(kind: str, episodes, goal_source: str = "keyframe"):

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -33,8 +34,8 @@ def smooth_chunks(n: int, horizon: int = 32, seed: int = 0) -> torch.Tensor:
 def fake_batch(model, batch: int = 3) -> dict[str, torch.Tensor]:
     cfg = model.obs_cfg
     g = torch.Generator().manual_seed(1)
-    out = {f"image.{cam}": torch.rand(batch, cfg.n_obs_steps, 4, cfg.image_size,
-                                      cfg.image_size, generator=g) for cam in cfg.cameras}
+    out = {f"image.{cam}": torch.rand(batch, cfg.n_obs_steps, 4, cfg.input_size,
+                                      cfg.input_size, generator=g) for cam in cfg.cameras}
     out["proprio"] = torch.randn(batch, cfg.proprio_history, PROPRIO_DIM, generator=g)
     out["goal"] = torch.randn(batch, GOAL_DIM, generator=g)
     out["actions"] = smooth_chunks(batch, model.horizon)
@@ -124,9 +125,32 @@ def test_checkpoint_round_trip_gives_identical_actions(kind, tmp_path):
     torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("kind", ["ldp", "dp"])
+def test_a_checkpoint_saved_with_image_size_loads_it_as_input_size(kind, tmp_path):
+    # Checkpoints made before the rename name the network's image input image_size.
+    if kind == "ldp":
+        model = fitted(LatentDiffusionPolicy(ldp_config(), vae_config()))
+        config = config_dict(policy=model.cfg, vae=model.vae_cfg)
+    else:
+        model = fitted(DiffusionPolicy(dp_config()))
+        config = config_dict(policy=model.cfg)
+    obs = config["policy"]["obs"]
+    obs["image_size"] = obs.pop("input_size")
+    save_checkpoint(tmp_path / "m.pt", model, kind, config)
+    loaded = build_model(read_checkpoint(tmp_path / "m.pt"))
+    assert loaded.obs_cfg == model.obs_cfg and loaded.obs_cfg.input_size == 32  # not 128
+    batch = fake_batch(model)
+    a = model.eval().predict_chunk(batch, generator=torch.Generator().manual_seed(3))
+    b = loaded.predict_chunk(batch, generator=torch.Generator().manual_seed(3))
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
 def test_bad_configs_name_the_choices():
     with pytest.raises(ValueError, match="divisible|latent_len"):
         ActionVAE(vae_config(horizon=30))
+    bad = replace(ldp_config(), obs=replace(ldp_config().obs, input_size=0))
+    with pytest.raises(ValueError, match=r"^input_size must be >= 1, got 0$"):
+        LatentDiffusionPolicy(bad, vae_config())
 
 
 def test_smooth_chunk_helper_is_valid():

@@ -20,7 +20,7 @@ from policies.vae.training import train_vae
 @pytest.fixture(scope="module")
 def episodes(demo_file):
     return load_episodes(demo_file, action_offset=3, cameras=OBS.cameras,
-                         image_size=OBS.image_size, use_depth=True)
+                         input_size=OBS.input_size, use_depth=True)
 
 
 def test_dataset_reads_keyframes_and_histories(demo_file, episodes):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from fmb_tasks.envs.scene_builder import ROBOT_BASE_POSE
 from fmb_tasks.language import MAX_TOKENS, vocabulary
@@ -43,7 +44,7 @@ class KeyframeConfig:
 
     # --- virtual views ---------------------------------------------------------------
     views: tuple[str, ...] = ("top", "front", "side")
-    image_size: int = 224
+    view_size: int = 224  # each virtual view and its heatmap, px square
     # Stage two re-renders a cube of this half edge around the coarse estimate (RVT-2 zooms
     # in about 4x on the coarse stage's box).
     fine_half_extent: float = 0.10
@@ -89,12 +90,15 @@ class KeyframeConfig:
     epochs: int = 100
     grad_clip: float = 1.0
 
+    # Old field name -> new, for configs saved before a rename (``from_dict``).
+    RENAMED_FIELDS: ClassVar[dict[str, str]] = {"image_size": "view_size"}
+
     def __post_init__(self) -> None:
         unknown = [v for v in self.views if v not in VIEW_NAMES]
         if unknown or not self.views:
             raise ValueError(f"unknown views {unknown}; valid views: {', '.join(VIEW_NAMES)}")
-        if self.image_size % self.patch_size:
-            raise ValueError(f"image_size {self.image_size} must be a multiple of patch_size "
+        if self.view_size % self.patch_size:
+            raise ValueError(f"view_size {self.view_size} must be a multiple of patch_size "
                              f"{self.patch_size}")
         if self.dim % self.heads:
             raise ValueError(f"dim {self.dim} must be divisible by heads {self.heads}")
@@ -117,6 +121,7 @@ class KeyframeConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> KeyframeConfig:
+        data = {cls.RENAMED_FIELDS.get(k, k): v for k, v in data.items()}
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - names)
         if unknown:
@@ -138,7 +143,7 @@ def _cpu() -> KeyframeConfig:
     # transformer. Translation resolution is still ~2.5 cm (coarse) and ~0.6 cm (fine) per
     # pixel because the second stage zooms in.
     return KeyframeConfig(
-        name="cpu", image_size=32, patch_size=4, dim=64, heads=4, layers_per_view=1,
+        name="cpu", view_size=32, patch_size=4, dim=64, heads=4, layers_per_view=1,
         layers_joint=2, dropout=0.0, decoder_channels=16, head_hidden=64, batch_size=4,
         lr=3e-4, warmup_steps=10, epochs=20, fine_half_extent=0.10)
 

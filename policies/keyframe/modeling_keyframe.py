@@ -64,7 +64,7 @@ class MultiViewTransformer(nn.Module):
     def __init__(self, config: KeyframeConfig, with_heads: bool) -> None:
         super().__init__()
         self.config = config
-        views, size, patch = len(config.views), config.image_size, config.patch_size
+        views, size, patch = len(config.views), config.view_size, config.patch_size
         dim, channels = config.dim, config.decoder_channels
         self.grid = size // patch
         in_channels = RENDER_CHANNELS + 2  # + the pixel's (u, v) position, as RVT adds
@@ -210,7 +210,7 @@ class KeyframePolicy(nn.Module):
 
     def _render(self, cloud: PointCloud, center: torch.Tensor, half: torch.Tensor
                 ) -> torch.Tensor:
-        return render_views(cloud, center, half, self.views, self.config.image_size)
+        return render_views(cloud, center, half, self.views, self.config.view_size)
 
     def _batch_inputs(self, obs: dict[str, Any], phase: torch.Tensor | int
                       ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -240,7 +240,7 @@ class KeyframePolicy(nn.Module):
         if augment:
             cloud, pos, rot = self._augment(cloud, pos, rot, generator)
         cloud = crop(cloud, cfg.workspace_min, cfg.workspace_max)
-        size = cfg.image_size
+        size = cfg.view_size
         batch_size = len(pos)
         ws_center = self.ws_center.expand(batch_size, 3)
         ws_half = self.ws_half.expand(batch_size, 3)
@@ -293,7 +293,7 @@ class KeyframePolicy(nn.Module):
                                                           tokens, phase)
         fine_norm, _ = lift_heatmaps(fine_logits, self.views)
         pos_base = center + fine_norm * half
-        uv = torch.stack([project(fine_norm, v, cfg.image_size) for v in self.views], 1)
+        uv = torch.stack([project(fine_norm, v, cfg.view_size) for v in self.views], 1)
         rot_logits, grip_logits = self.fine.predict_heads(features, global_feature, uv)
         if cfg.rotation_head == "bins":
             rot_base = grasp_euler_to_matrix(bins_to_angles(rot_logits.argmax(-1),

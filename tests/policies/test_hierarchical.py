@@ -39,7 +39,7 @@ from policies.runtime.executor import ExecutionConfig
 from policies.training.checkpoint import config_dict, read_checkpoint, save_checkpoint
 
 # The keyframe cpu preset shrunk to a few ms per prediction (as in test_keyframe_policy).
-KEYFRAME_TINY = get_config("cpu").replace(image_size=16, patch_size=4, dim=32, heads=2,
+KEYFRAME_TINY = get_config("cpu").replace(view_size=16, patch_size=4, dim=32, heads=2,
                                           layers_per_view=1, layers_joint=1,
                                           decoder_channels=8, head_hidden=32)
 # Synchronous, no ensemble, no latency: the action of a step is the first action of the chunk

@@ -197,3 +197,9 @@ def test_bad_names_raise_with_the_valid_choices():
     assert KeyframeConfig.from_dict(config.to_dict()) == config
     with pytest.raises(ValueError, match="unknown keyframe config fields"):
         KeyframeConfig.from_dict({**config.to_dict(), "rotation": "bins"})
+    # Checkpoints made before the rename name the virtual views' size image_size.
+    old = config.to_dict()
+    old["image_size"] = old.pop("view_size")
+    assert KeyframeConfig.from_dict(old) == config and config.view_size == 32
+    with pytest.raises(ValueError, match=r"^view_size 30 must be a multiple of patch_size 4$"):
+        KeyframeConfig.from_dict({**old, "image_size": 30})

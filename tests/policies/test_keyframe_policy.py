@@ -37,7 +37,7 @@ SPLIT, CONFIG_INDEX, SEED = "train", 0, 0
 NAME = f"{SPLIT}_cfg{CONFIG_INDEX:02d}_seed{SEED}"
 
 # The cpu preset shrunk further so that a training step takes a few tens of ms.
-TINY = get_config("cpu").replace(image_size=16, patch_size=4, dim=32, heads=2,
+TINY = get_config("cpu").replace(view_size=16, patch_size=4, dim=32, heads=2,
                                  layers_per_view=1, layers_joint=1, decoder_channels=8,
                                  head_hidden=32, batch_size=4, lr=3e-3, warmup_steps=1,
                                  grasp_sample_steps=(0, 3), place_sample_offsets=(2, 6))

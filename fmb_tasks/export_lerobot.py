@@ -187,7 +187,7 @@ def scan(files: list[Path]) -> tuple[list[EpisodeRef], Layout]:
                 layout = layout or found
                 if found != layout:
                     raise ValueError(f"{source} differs from the first episode: {found} vs "
-                                     f"{layout}; export demos of one obs mode, image size and "
+                                     f"{layout}; export demos of one obs mode, camera size and "
                                      f"control mode together")
                 steps = int(group["actions"].shape[0])
                 if steps < 1:

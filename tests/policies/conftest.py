@@ -4,7 +4,7 @@
   few ms a step). The keyframe tests re-render the frames they need from its env states, the
   action tests and the VAE read its recorded TCP path.
 * ``demo_file``: the same episode in rgbd with small sensor images, cut a little after the
-  grasp. Rendering costs ~0.1 s a frame on CPU whatever the image size, so the recording
+  grasp. Rendering costs ~0.1 s a frame on CPU whatever the camera size, so the recording
   stops once the grasp and the switch of the goal to the place pose are in it; its place
   keyframe (pose and step) comes from the whole episode, past the cut.
 
@@ -22,7 +22,7 @@ import h5py
 import numpy as np
 import pytest
 import torch
-from lowlevel_tiny import SENSOR_SIZE
+from lowlevel_tiny import CAMERA_SIZE
 
 SPLIT, CONFIG_INDEX, SEED = "train", 0, 0
 STEPS_AFTER_GRASP = 16  # of the rgbd demo: the gripper closes, the goal is the place pose
@@ -103,7 +103,7 @@ def scripted_demo(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def demo_file(tmp_path_factory, scripted_demo) -> Path:
-    """The scripted episode recorded in rgbd (SENSOR_SIZE px images) up to STEPS_AFTER_GRASP
+    """The scripted episode recorded in rgbd (CAMERA_SIZE px images) up to STEPS_AFTER_GRASP
     steps after the grasp, with the whole episode's keyframes."""
     from fmb_tasks.rollout import record_episode
     from policies.scripted import ScriptedPolicy
@@ -117,7 +117,7 @@ def demo_file(tmp_path_factory, scripted_demo) -> Path:
             ScriptedPolicy(), SPLIT, CONFIG_INDEX, SEED, out_dir=out, obs_mode="rgbd",
             video=False,
             env_kwargs={"fluid": False,
-                        "sensor_configs": {"width": SENSOR_SIZE, "height": SENSOR_SIZE}},
+                        "sensor_configs": {"width": CAMERA_SIZE, "height": CAMERA_SIZE}},
             max_steps=grasp + STEPS_AFTER_GRASP)
     path = Path(result.trajectory)
     # The same episode as the state recording, cut short: same commands, same TCP path.

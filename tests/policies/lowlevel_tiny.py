@@ -9,7 +9,7 @@ from policies.nn.obs_encoder import ObsConfig
 from policies.training.training import PolicyTrainConfig
 from policies.vae.configuration_vae import VAEConfig, VAETrainConfig
 
-SENSOR_SIZE = 32  # demo camera images (px): small keeps the recording fast
+CAMERA_SIZE = 32  # demo camera images (px): small keeps the recording fast
 OBS = ObsConfig(input_size=32, n_obs_steps=2, proprio_history=4, vision_width=8,
                 vision_feature_dim=16, num_keypoints=4)
 DIFFUSION = DiffusionConfig(num_train_steps=20, num_inference_steps=4, down_dims=(16, 32),

@@ -5,7 +5,7 @@ import json
 import gymnasium as gym
 import pytest
 import torch
-from lowlevel_tiny import OBS, SENSOR_SIZE, dp_config, ldp_config, vae_config
+from lowlevel_tiny import CAMERA_SIZE, OBS, dp_config, ldp_config, vae_config
 
 import fmb_tasks  # noqa: F401
 from policies.data.dataset import ChunkDataset, action_chunks, load_episodes
@@ -106,7 +106,7 @@ def test_checkpoint_runs_through_make_policy_in_the_env(episodes, tmp_path):
     assert policy.control_mode == "pd_ee_pose"
     env = gym.make("FMB-CupTransport-v1", split="in_domain", obs_mode="rgbd",
                    control_mode=policy.control_mode, fluid=False,
-                   sensor_configs={"width": SENSOR_SIZE, "height": SENSOR_SIZE})
+                   sensor_configs={"width": CAMERA_SIZE, "height": CAMERA_SIZE})
     try:
         obs, _ = env.reset(seed=0, options={"config_index": 0})
         policy.reset(env)

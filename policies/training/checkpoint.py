@@ -129,7 +129,8 @@ def load_file(path: Path, mmap: bool = False) -> Any:
         raise ValueError(f"checkpoint {path} holds objects other than tensors and plain "
                          f"containers, which could run code when loaded; refusing it "
                          f"({_reason(error)})") from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError) as error:
+    # A few stray bytes reach torch's legacy unpickler, which fails with an IndexError.
+    except (RuntimeError, EOFError, IndexError, zipfile.BadZipFile, OSError) as error:
         raise ValueError(f"checkpoint {path} is corrupt or truncated ({_reason(error)}); "
                          f"retrain or copy it again") from None
 

@@ -11,7 +11,13 @@ from policies.data.action_repr import POS, ROT, matrix_to_rot6d
 from policies.data.dataset import GOAL_DIM, PROPRIO_DIM
 from policies.dp.modeling_dp import DiffusionPolicy
 from policies.ldp.modeling_ldp import LatentDiffusionPolicy
-from policies.training.checkpoint import build_model, config_dict, read_checkpoint, save_checkpoint
+from policies.training.checkpoint import (
+    build_model,
+    config_dict,
+    load_file,
+    read_checkpoint,
+    save_checkpoint,
+)
 from policies.vae.modeling_vae import ActionVAE, reconstruction_errors
 
 
@@ -123,6 +129,14 @@ def test_checkpoint_round_trip_gives_identical_actions(kind, tmp_path):
     a = model.eval().predict_chunk(batch, generator=torch.Generator().manual_seed(3))
     b = loaded.predict_chunk(batch, generator=torch.Generator().manual_seed(3))
     torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("junk", [b"abc", b"\x80\x02", b"PK\x03\x04 torn zip"])
+def test_a_junk_checkpoint_is_one_corrupt_or_truncated_error(junk, tmp_path):
+    path = tmp_path / "junk.pt"
+    path.write_bytes(junk)
+    with pytest.raises(ValueError, match="is corrupt or truncated"):
+        load_file(path)
 
 
 @pytest.mark.parametrize("kind", ["ldp", "dp"])

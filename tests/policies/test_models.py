@@ -115,14 +115,18 @@ def test_a_camera_free_policy_conditions_on_proprioception_and_goal_only():
     assert (moved - chunk).abs().max() > 1e-4
 
 
-@pytest.mark.parametrize("kind", ["ldp", "dp"])
-def test_checkpoint_round_trip_gives_identical_actions(kind, tmp_path):
+def fitted_with_config(kind: str):
+    """A fitted tiny LDP or DP and the config dict its checkpoint stores."""
     if kind == "ldp":
         model = fitted(LatentDiffusionPolicy(ldp_config(), vae_config()))
-        config = config_dict(policy=model.cfg, vae=model.vae_cfg)
-    else:
-        model = fitted(DiffusionPolicy(dp_config()))
-        config = config_dict(policy=model.cfg)
+        return model, config_dict(policy=model.cfg, vae=model.vae_cfg)
+    model = fitted(DiffusionPolicy(dp_config()))
+    return model, config_dict(policy=model.cfg)
+
+
+@pytest.mark.parametrize("kind", ["ldp", "dp"])
+def test_checkpoint_round_trip_gives_identical_actions(kind, tmp_path):
+    model, config = fitted_with_config(kind)
     save_checkpoint(tmp_path / "m.pt", model, kind, config)
     loaded = build_model(read_checkpoint(tmp_path / "m.pt"))  # the loader that runs no code
     batch = fake_batch(model)
@@ -142,12 +146,7 @@ def test_a_junk_checkpoint_is_one_corrupt_or_truncated_error(junk, tmp_path):
 @pytest.mark.parametrize("kind", ["ldp", "dp"])
 def test_a_checkpoint_saved_with_image_size_loads_it_as_input_size(kind, tmp_path):
     # Checkpoints made before the rename name the network's image input image_size.
-    if kind == "ldp":
-        model = fitted(LatentDiffusionPolicy(ldp_config(), vae_config()))
-        config = config_dict(policy=model.cfg, vae=model.vae_cfg)
-    else:
-        model = fitted(DiffusionPolicy(dp_config()))
-        config = config_dict(policy=model.cfg)
+    model, config = fitted_with_config(kind)
     obs = config["policy"]["obs"]
     obs["image_size"] = obs.pop("input_size")
     save_checkpoint(tmp_path / "m.pt", model, kind, config)

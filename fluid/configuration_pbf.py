@@ -9,6 +9,9 @@ from .configuration import WATER_VISCOSITY, LiquidConfig
 
 # The s_corr exponent is compiled into the kernels (``constraints.py``: (W / W(dq))^4).
 SCORR_EXPONENT = 4
+# Where the density constraint's gradients are taken: at the current Jacobi iterate (Macklin
+# & Mueller's projection) or at the substep's start positions x^n (SHAKE).
+CONSTRAINT_GRADIENTS = ("iterate", "start")
 
 
 @dataclass(frozen=True)
@@ -30,6 +33,13 @@ class PBFConfig(LiquidConfig):
     """dq of eq. (13) as a fraction of the kernel radius h, in (0, 1)."""
     scorr_n: int = SCORR_EXPONENT
     """Exponent n of eq. (13); the kernels implement n = 4 only."""
+    constraint_gradients: str = "iterate"
+    """Where grad_k C_i of eqs. (8), (11) and (14) is taken: "iterate", at the current Jacobi
+    iterate x* (the paper's closest-point projection), or "start", at the substep's start
+    positions x^n, the direction SHAKE (Ryckaert, Ciccotti & Berendsen 1977) moves along.
+    The closest-point projection removes some of the motion along the constraint surface each
+    substep; "start" halves the first slosh mode's damping at the same cost
+    (``docs/liquid.md``).  The constraint C_i itself is always evaluated at the iterate."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -38,6 +48,7 @@ class PBFConfig(LiquidConfig):
                 'PBFConfig.viscosity is modelled by scheme="wcsph"; with "pbf" the valid value '
                 f"is water's {WATER_VISCOSITY} m^2/s, got {self.viscosity!r}")
         self._check_int("solver_iterations", low=1)
+        self._check_choice("constraint_gradients", CONSTRAINT_GRADIENTS)
         self._check_real("relaxation", low=0.0)
         self._check_real("scorr_k", low=0.0)
         self._check_real("scorr_dq", low=0.0, high=1.0, low_open=True, high_open=True)

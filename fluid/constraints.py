@@ -78,6 +78,18 @@ class PBFConstraints:
         return w, g, scorr
 
     @ti.func
+    def start_gradient(self, i: ti.i32, j: ti.i32):
+        """grad_i W~_ij at the substep's start positions x^n (zero beyond h and at r = 0): the
+        constraint direction of ``constraint_gradients="start"`` (SHAKE), which a Jacobi
+        iteration moves along while it evaluates C at the iterate."""
+        d = self.particles.pos[i] - self.particles.pos[j]
+        r2 = d.dot(d)
+        g = ti.Vector([0.0, 0.0, 0.0])
+        if r2 < self.prm.h2 and r2 > 1e-14:
+            g = self.spiky_grad(d, ti.sqrt(r2))
+        return g
+
+    @ti.func
     def wall_table(self, table: ti.template(), d: ti.f32) -> ti.f32:
         """Linear interpolation of a wall table at wall distance d (m), clamped to [0, h]."""
         n = ti.static(self.prm.wall_table_size)

@@ -111,7 +111,13 @@ class FullPairLoops(SubstepLoops):
                     j = self.neighbour_ids[i, n]
                     dv = pi - src[j]
                     r2 = dv.dot(dv)
-                    if r2 < h2 and r2 > 1e-14:
+                    if ti.static(self.prm.start_gradients):
+                        scorr = 0.0
+                        if r2 < h2 and r2 > 1e-14:
+                            scorr = terms.s_corr(terms.poly6(r2))
+                        dp += terms.position_term(li, pt.lam[j], scorr,
+                                                  terms.start_gradient(i, j))
+                    elif r2 < h2 and r2 > 1e-14:
                         scorr = terms.s_corr(terms.poly6(r2))
                         dp += terms.position_term(li, pt.lam[j], scorr,
                                                   terms.spiky_grad(dv, ti.sqrt(r2)))
@@ -184,9 +190,16 @@ class FullPairLoops(SubstepLoops):
         # Summed inside the range tests rather than through pair_terms' zeros: the same values,
         # but the compiler fuses the multiply-adds differently, which changes the rounding.
         for n in range(self.neighbour_count[i]):
-            dv = pi - buf[self.neighbour_ids[i, n]]
+            j = self.neighbour_ids[i, n]
+            dv = pi - buf[j]
             r2 = dv.dot(dv)
-            if r2 < self.prm.h2:
+            if ti.static(self.prm.start_gradients):
+                if r2 < self.prm.h2:
+                    rho += terms.poly6(r2)
+                g = terms.start_gradient(i, j)
+                grad_sum += g
+                grad2_sum += g.dot(g)
+            elif r2 < self.prm.h2:
                 rho += terms.poly6(r2)  # eq. (2)
                 if r2 > 1e-14:
                     g = terms.spiky_grad(dv, ti.sqrt(r2))

@@ -238,6 +238,8 @@ class HalfPairLoops(SubstepLoops):
         for p in range(self.pair_start[k], self.pair_start[k + 1]):
             j = self.pair_j[p]
             w, g, scorr = terms.pair_terms(pi - buf[j])
+            if ti.static(self.prm.start_gradients):
+                g = terms.start_gradient(i, j)
             self.pair_grad[p] = g
             self.pair_scorr[p] = scorr
             gg = g.dot(g)

@@ -29,6 +29,7 @@ class _SchemeTerms:
     relaxation: float = 0.0
     scorr_k: float = 0.0
     scorr_dq: float = 0.2  # only a non-zero W(dq) to divide by when scorr_k = 0
+    start_gradients: bool = False  # PBF's constraint gradients at x^n (SHAKE)
     sound_speed: float = 0.0
     artificial_viscosity: float = 0.0
     viscosity: float = 0.0
@@ -40,7 +41,8 @@ def _scheme_terms(config: LiquidConfig) -> _SchemeTerms:
     if isinstance(config, PBFConfig):
         return _SchemeTerms(solver_iterations=int(config.solver_iterations),
                             relaxation=float(config.relaxation), scorr_k=float(config.scorr_k),
-                            scorr_dq=float(config.scorr_dq))
+                            scorr_dq=float(config.scorr_dq),
+                            start_gradients=config.constraint_gradients == "start")
     if isinstance(config, WCSPHConfig):
         return _SchemeTerms(sound_speed=float(config.sound_speed),
                             artificial_viscosity=config.effective_artificial_viscosity,
@@ -81,6 +83,7 @@ class SolverParams:
     relaxation_eps: float  # epsilon of eq. (11) (1/m^2)
     scorr_coef: float  # -k / G0 of the artificial pressure, eq. (13)
     scorr_w_dq: float  # W~(dq) of eq. (13)
+    start_gradients: bool  # grad C at the substep's start positions x^n (SHAKE), not at x*
     xsph: float  # XSPH coefficient c of eq. (17)
     vorticity: float  # confinement epsilon of eq. (16) (m/s); 0 compiles it out
     margin: float  # particle centres keep this far from every surface (m)
@@ -163,6 +166,7 @@ class SolverParams:
             # units the paper's k = 0.1 would be ~1e-6 of lambda at h = 1e-2 m (no effect) or,
             # in the rho_0 form, scale with h^-6 (explodes).
             scorr_coef=-scheme.scorr_k / g0,
+            start_gradients=scheme.start_gradients,
             scorr_w_dq=c_poly6 * (h * h - (scheme.scorr_dq * h) ** 2) ** 3,
             xsph=float(config.xsph_viscosity),
             vorticity=float(config.vorticity_epsilon),

@@ -10,6 +10,11 @@ numbers below are the paper's).  With kernels normalised by the rest-lattice sum
   density behind the nearest wall), compression only (C_i = max(C_i, 0));
 * lambda (11): lambda_i = -C_i / (sum_k |grad_k C_i|^2 + eps), spiky gradients,
   eps = ``relaxation`` x G0 (G0 = the rest-lattice sum |grad C|^2);
+* the gradients grad_k C_i of (8), (11) and (14) are taken at the Jacobi iterate x*
+  (``constraint_gradients="iterate"``, the paper's closest-point projection) or at the
+  substep's start positions x^n (``"start"``: SHAKE, Ryckaert et al. 1977, which moves along
+  the constraint directions of x^n and so removes far less of the motion along the
+  constraint surface: half the slosh damping, ``docs/liquid.md``); C_i is always taken at x*;
 * position correction (12)-(14): Delta p_i = sum_j (lambda_i + lambda_j + s_corr) grad W~_ij,
   s_corr = -k (W~_ij / W~(dq))^4 / G0 (``scorr_k``, ``scorr_dq``; k scale free through G0);
 * velocity v = (x* - x) / dt, then XSPH (17): v_i += c sum_j (v_j - v_i) W~_ij

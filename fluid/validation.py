@@ -38,9 +38,9 @@ GRAVITY = 9.81  # m/s^2
 # Short names of ``fluid.Liquid`` arguments in ``solver_options``.
 OPTION_ALIASES = {"substep": "max_substep_dt", "xsph": "xsph_viscosity",
                   "iterations": "solver_iterations", "density": "density_mode",
-                  "delta": "density_diffusion"}
+                  "delta": "density_diffusion", "gradients": "constraint_gradients"}
 _INTEGER_OPTIONS = ("solver_iterations",)
-_TEXT_OPTIONS = ("scheme", "density_mode", "pair_loops")
+_TEXT_OPTIONS = ("scheme", "density_mode", "pair_loops", "constraint_gradients")
 
 
 def solver_options(text: str) -> dict[str, Any]:

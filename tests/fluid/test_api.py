@@ -188,15 +188,39 @@ def test_seeding_fills_each_layer_up_to_the_wall() -> None:
 def test_half_pair_loops_match_full_pair_loops(cup_sim: fluid.PBFFluid, settled_state) -> None:
     """The CPU default ("half": each pair once, partial sums scattered forward) and the GPU
     way ("full": every particle sums all its neighbours) are the same solver; only the float
-    summation order differs.  Some particles are frozen in the middle of the liquid, so rows
-    that only scatter and lists that hold frozen particles before and after a row are both
-    exercised."""
+    summation order differs."""
     assert cup_sim.pair_loops == "half"  # the CPU default
     with pytest.raises(ValueError, match="pair_loops"):
         fluid.PBFFluid(cup_sim.cavities[0], particle_spacing=SPACING, pair_loops="quarter")
-    full = fluid.PBFFluid(cup_sim.cavities[0], fill_height=float(cup_sim.fill_height[0]),
-                          particle_spacing=SPACING, cavity_offset=cup_sim.cavity_offset,
-                          pair_loops="full")
+    _assert_layouts_agree(cup_sim, _like(cup_sim, pair_loops="full"), settled_state)
+
+
+def test_start_gradients_are_the_same_solver_in_both_layouts(cup_sim: fluid.PBFFluid,
+                                                             settled_state) -> None:
+    """``constraint_gradients="start"`` (SHAKE's directions, from x^n) computes the same
+    physics in both pair layouts, and it is not the default projection: after the same shake
+    it leaves the particles elsewhere."""
+    half = _like(cup_sim, constraint_gradients="start")
+    _assert_layouts_agree(half, _like(cup_sim, pair_loops="full", constraint_gradients="start"),
+                          settled_state)
+    cup_sim.load_state_dict(settled_state)
+    for k in range(3):
+        cup_sim.step(pose(0.004 * (k + 1)), DT)
+    gap = np.linalg.norm(cup_sim.positions()[0] - half.positions()[0], axis=1)
+    assert np.nanmedian(gap) > 1e-5
+
+
+def _like(sim: fluid.PBFFluid, **options) -> fluid.PBFFluid:
+    """A solver for ``sim``'s cup and fill with other config fields."""
+    return fluid.PBFFluid(sim.cavities[0], fill_height=float(sim.fill_height[0]),
+                          particle_spacing=SPACING, cavity_offset=sim.cavity_offset, **options)
+
+
+def _assert_layouts_agree(half: fluid.PBFFluid, full: fluid.PBFFluid, settled_state) -> None:
+    """Both solvers stepped from ``settled_state`` through a shake agree to float rounding.
+    Some particles are frozen in the middle of the liquid, so rows that only scatter and
+    lists that hold frozen particles before and after a row are both exercised."""
+    assert (half.pair_loops, full.pair_loops) == ("half", "full")
     state = {k: v.copy() for k, v in settled_state.items()}
     z = state["positions"][0, :, 2]
     band = state["active"][0] & (np.abs(z - np.nanmedian(z[state["active"][0]])) < 0.004)
@@ -204,19 +228,19 @@ def test_half_pair_loops_match_full_pair_loops(cup_sim: fluid.PBFFluid, settled_
     assert band.sum() > 20
     state["spilled"][0, band] = True
     state["frozen"][0, band] = True
-    for sim in (cup_sim, full):
+    for sim in (half, full):
         sim.load_state_dict(state)
     for k in range(3):  # a shake: every particle moves, lists are rebuilt
-        for sim in (cup_sim, full):
+        for sim in (half, full):
             sim.step(pose(0.004 * (k + 1)), DT)
-        half_pos, full_pos = cup_sim.positions(), full.positions()
-        frozen = cup_sim.particle_states()[0] == 3
+        half_pos, full_pos = half.positions(), full.positions()
+        frozen = half.particle_states()[0] == 3
         np.testing.assert_array_equal(frozen, full.particle_states()[0] == 3)
         np.testing.assert_array_equal(half_pos[0, frozen], state["positions"][0, frozen])
         # Float rounding grows ~10x per step in a sloshing liquid (chaotic); a missed or
         # doubled pair moves particles by > 1e-4 m in one substep.
         np.testing.assert_allclose(half_pos, full_pos, rtol=0, atol=2e-6 * 10**k)
-        np.testing.assert_allclose(cup_sim.cup_wrench(), full.cup_wrench(), rtol=1e-3,
+        np.testing.assert_allclose(half.cup_wrench(), full.cup_wrench(), rtol=1e-3,
                                    atol=1e-4)
     moved = np.linalg.norm(half_pos[0] - settled_state["positions"][0], axis=1)
     assert np.nanmedian(moved[~frozen]) > 0.004  # the test really moved the liquid

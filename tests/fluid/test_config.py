@@ -68,6 +68,7 @@ def test_pbf_fields_are_checked() -> None:
     assert "< 1" in _one_line_error(PBFConfig, "scorr_dq", 1.0)
     _one_line_error(PBFConfig, "scorr_n", 2)  # n = 4 is compiled into the kernels
     assert "valid value is water's" in _one_line_error(PBFConfig, "viscosity", 1e-3)
+    assert "('iterate', 'start')" in _one_line_error(PBFConfig, "constraint_gradients", "end")
 
 
 def test_wcsph_fields_are_checked() -> None:

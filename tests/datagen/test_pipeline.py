@@ -191,7 +191,8 @@ def test_replay_from_env_states_reproduces_observations_and_spill(generated) -> 
 def test_replay_through_ray_writes_what_the_local_pool_writes(generated, tmp_path) -> None:
     """``fmb_tasks.replay --backend ray --num-envs 2``: the two worker shares run as Ray jobs
     (a real Ray instance on the loopback address) and give the same merged file as ManiSkill's
-    local pool of 2 processes."""
+    local pool of 2 processes.  State observations: what is checked is the backend's share
+    and merge; rendering the replay is ``test_replay_from_env_states_...``'s job."""
     ray = pytest.importorskip("ray")
     from mani_skill.trajectory.merge_trajectory import merge_trajectories
 
@@ -204,7 +205,7 @@ def test_replay_through_ray_writes_what_the_local_pool_writes(generated, tmp_pat
         folder.mkdir()
         merge_trajectories(str(folder / "two.h5"), [str(out / "trajectory.h5")] * 2)
         sources[backend] = folder / "two.h5"
-    flags = ["--use-env-states", "-o", "rgbd", "--save-traj", "--num-envs", "2"]
+    flags = ["--use-env-states", "-o", "state", "--save-traj", "--num-envs", "2"]
     local = subprocess.run([sys.executable, "-m", "fmb_tasks.replay", "--traj-path",
                             str(sources["local"]), *flags],
                            capture_output=True, text=True, timeout=900)
@@ -215,18 +216,17 @@ def test_replay_through_ray_writes_what_the_local_pool_writes(generated, tmp_pat
         replay.main(["--traj-path", str(sources["ray"]), *flags, "--backend", "ray"])
     finally:
         ray.shutdown()
-    files = {b: list(sources[b].parent.glob("two.rgbd.pd_joint_pos.*.h5")) for b in sources}
+    files = {b: list(sources[b].parent.glob("two.state.pd_joint_pos.*.h5")) for b in sources}
     assert [len(f) for f in files.values()] == [1, 1], files
     metas = [json.loads(f[0].with_suffix(".json").read_text())["episodes"] for f in files.values()]
     assert len(metas[0]) == 2 and metas[0] == metas[1]
     with h5py.File(files["local"][0]) as a, h5py.File(files["ray"][0]) as b:
         for traj in ("traj_0", "traj_1"):
-            for cam in ("front_camera", "hand_camera"):
-                for channel in ("rgb", "depth"):
-                    np.testing.assert_array_equal(
-                        a[traj]["obs"]["sensor_data"][cam][channel][:],
-                        b[traj]["obs"]["sensor_data"][cam][channel][:])
-            np.testing.assert_array_equal(a[traj]["actions"][:], b[traj]["actions"][:])
+            assert a[traj]["obs"].shape[0] == metas[0][0]["elapsed_steps"] + 1
+            for key in ("obs", "actions"):
+                np.testing.assert_array_equal(a[traj][key][:], b[traj][key][:])
+            np.testing.assert_array_equal(a[traj]["env_states"]["fluid"]["positions"][:],
+                                          b[traj]["env_states"]["fluid"]["positions"][:])
     with pytest.raises(ValueError, match="--num-envs 2 or more"):
         replay.main(["--traj-path", str(sources["ray"]), "-o", "rgbd", "--backend", "ray"])
     with pytest.raises(ValueError, match=r"valid: \['local', 'ray'\]"):

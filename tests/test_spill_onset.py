@@ -15,6 +15,9 @@ from fmb_tasks.envs.liquid import cavity_of
 from fmb_tasks.splits import FILL_FRACTION_RANGE
 
 SPACING = 0.005  # m, the env's default resolution
+# Under the onset a quicker tilt is the harder case (it sloshes more); a second past the ramp
+# holds the surface through its first overshoots, which come within a slosh period (0.25 s).
+BELOW_ONSET_TILT = {"ramp_seconds": 1.0, "hold_seconds": 1.0}
 
 
 def test_onset_and_loss_match_the_cylinder_formulas() -> None:
@@ -73,7 +76,7 @@ def test_every_cup_family_holds_its_liquid_below_the_onset() -> None:
         assert 30 < onset < 60, (family, onset)
         sim.set_cavities(cavity, floor)
         validation.settle(sim, 0.5, fill_height=fill)
-        assert validation.static_tilt_spill(sim, onset - 5.0) == 0.0, family
+        assert validation.static_tilt_spill(sim, onset - 5.0, **BELOW_ONSET_TILT) == 0.0, family
 
 
 def test_wcsph_loses_what_geometry_allows_past_the_onset() -> None:
@@ -92,7 +95,7 @@ def test_wcsph_loses_what_geometry_allows_past_the_onset() -> None:
         onset = validation.spill_onset_deg(cavity, fill)
         sim.set_cavities(cavity, floor)
         validation.settle(sim, 0.5, fill_height=fill)
-        assert validation.static_tilt_spill(sim, onset - 5.0) == 0.0, family
+        assert validation.static_tilt_spill(sim, onset - 5.0, **BELOW_ONSET_TILT) == 0.0, family
         over = math.radians(onset + 10.0)
         geometry = validation.spill_fraction_expected(cavity, fill, over)
         resolved = validation.spill_fraction_expected(cavity, fill, over, head=1.4 * SPACING)

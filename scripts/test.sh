@@ -10,4 +10,4 @@ cd "$repo_root"
 workers="${FMB_TEST_WORKERS:-$(nproc)}"
 # Each worker limits its math libraries to one thread: workers x threads stays at the cores.
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
-exec .venv/bin/python -m pytest -n "$workers" --durations=15 "$@"
+exec .venv/bin/python -m pytest -n "$workers" --dist loadfile --no-loadscope-reorder --durations=15 "$@"

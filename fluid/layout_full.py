@@ -13,11 +13,7 @@ import numpy as np
 import taichi as ti
 from numpy.typing import NDArray
 
-from .constraints import PBFConstraints
-from .geometry import CupGeometry
-from .neighbours import NeighbourGrid
-from .params import SolverParams
-from .particles import FROZEN, IN_CUP, INACTIVE, SPILLED, ParticleFields
+from .particles import FROZEN, IN_CUP, INACTIVE, SPILLED
 from .substep import SubstepLoops
 
 
@@ -27,14 +23,12 @@ class FullPairLoops(SubstepLoops):
 
     serial = False
 
-    def __init__(self, prm: SolverParams, particles: ParticleFields, geometry: CupGeometry,
-                 grid: NeighbourGrid, terms: PBFConstraints) -> None:
-        super().__init__(prm, particles, geometry, grid, terms)
-        N = prm.num_particles
+    def allocate(self) -> None:
+        N = self.prm.num_particles
         self.predicted_next = ti.Vector.field(3, ti.f32, N)  # the other x* Jacobi buffer
-        self.buffers = [particles.predicted, self.predicted_next]
+        self.buffers = [self.particles.predicted, self.predicted_next]
         self.neighbour_count = ti.field(ti.i32, N)
-        self.neighbour_ids = ti.field(ti.i32, (N, prm.max_neighbours))
+        self.neighbour_ids = ti.field(ti.i32, (N, self.prm.max_neighbours))
 
     def run_step(self, pose_mats: NDArray[np.float32], n: int, dt: float,
                  out: NDArray[np.float32]) -> None:

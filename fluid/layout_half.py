@@ -20,11 +20,7 @@ import numpy as np
 import taichi as ti
 from numpy.typing import NDArray
 
-from .constraints import PBFConstraints
-from .geometry import CupGeometry
-from .neighbours import NeighbourGrid
-from .params import SolverParams
-from .particles import IN_CUP, SPILLED, ParticleFields
+from .particles import IN_CUP, SPILLED
 from .substep import SubstepLoops
 
 
@@ -34,11 +30,9 @@ class HalfPairLoops(SubstepLoops):
 
     serial = True
 
-    def __init__(self, prm: SolverParams, particles: ParticleFields, geometry: CupGeometry,
-                 grid: NeighbourGrid, terms: PBFConstraints) -> None:
-        super().__init__(prm, particles, geometry, grid, terms)
-        N = prm.num_particles
-        self.pair_capacity = N * prm.max_neighbours
+    def allocate(self) -> None:
+        N = self.prm.num_particles
+        self.pair_capacity = N * self.prm.max_neighbours
         self.pair_start = ti.field(ti.i32, N + 1)  # pairs of row k: [pair_start[k], [k + 1])
         self.pair_j = ti.field(ti.i32, self.pair_capacity)  # the later particle of each pair
         self.pair_grad = ti.Vector.field(3, ti.f32, self.pair_capacity)  # grad_i W~_ij (8)
@@ -78,15 +72,24 @@ class HalfPairLoops(SubstepLoops):
         return k - e * P < self.grid.num_rows[e]
 
     @ti.func
+    def for_each_row(self, row: ti.template(), s: ti.i32, dt: ti.f32):
+        """``row(k, i, s, dt)`` for every row k (particle i) in row order, on one thread: a
+        pass over the pair lists (the order is what completes each row's partial sums)."""
+        ti.loop_config(serialize=True)
+        for k in range(self.prm.num_particles):
+            if self.is_row(k):
+                row(k, self.grid.row_particle[k], s, dt)
+
+    @ti.func
     def pair_passes(self, s: ti.i32, dt: ti.f32):
         """The neighbour passes of a substep (Algorithm 1 lines 8-24), row by row."""
         self.build_pair_lists()
         for _it in range(self.prm.solver_iterations):
-            self.jacobi_iteration(s)
-        self.update_velocities(s, dt)
-        self.xsph_and_commit()
+            self.jacobi_iteration(s, dt)
+        self.for_each_row(self.velocity_row, s, dt)
+        self.xsph_and_commit(s, dt)
         if ti.static(self.prm.vorticity > 0):
-            self.vorticity_confinement(dt)
+            self.for_each_row(self.vorticity_row, s, dt)
 
     @ti.func
     def build_pair_lists(self):
@@ -111,120 +114,103 @@ class HalfPairLoops(SubstepLoops):
             self.pair_start[N] = cursor
 
     @ti.func
-    def jacobi_iteration(self, s: ti.i32):
+    def jacobi_iteration(self, s: ti.i32, dt: ti.f32):
         """lambda_i (11), then Delta p_i (14) + collision response (Algorithm 1 lines 9-19).
 
         The lambda pass caches each pair's gradient and s_corr for the position pass, which
         therefore reads no other particle's position and can update them in place (same
         result as two buffers); so every iteration is the same code, a runtime loop compiled
         once (unrolled, the kernel takes far longer to compile)."""
-        pt = self.particles
-        terms = self.terms
-        grid = self.grid
-        pf = ti.static(pt.predicted)
-        ti.loop_config(serialize=True)
-        for k in range(self.prm.num_particles):
-            if self.is_row(k):
-                i = grid.row_particle[k]
-                lam = self.lambda_row(i, k, pf)
-                st = pt.state[i]
-                pt.lam[i] = lam if st == IN_CUP or st == SPILLED else 0.0
-        ti.loop_config(serialize=True)
-        for k in range(self.prm.num_particles):
-            if self.is_row(k):
-                i = grid.row_particle[k]
-                st = pt.state[i]
-                li = pt.lam[i]
-                dp = self.partial_vec[i]
-                for p in range(self.pair_start[k], self.pair_start[k + 1]):
-                    j = self.pair_j[p]
-                    term = terms.position_term(li, pt.lam[j], self.pair_scorr[p],
-                                               self.pair_grad[p])
-                    dp += term
-                    self.partial_vec[j] -= term  # grad_j W_ji = -grad_i W_ij
-                self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])
-                if st == IN_CUP or st == SPILLED:
-                    pf[i] = terms.apply_correction(i, st, pf[i], dp, li, s)
+        self.for_each_row(self.lambda_pass_row, s, dt)
+        self.for_each_row(self.position_row, s, dt)
 
     @ti.func
-    def update_velocities(self, s: ti.i32, dt: ti.f32):
+    def lambda_pass_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
+        pt = self.particles
+        lam = self.lambda_row(i, k, pt.predicted)
+        st = pt.state[i]
+        pt.lam[i] = lam if st == IN_CUP or st == SPILLED else 0.0
+
+    @ti.func
+    def position_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
+        """Delta p_i (14) from the cached pair terms, applied with the collision response."""
+        pt = self.particles
+        terms = self.terms
+        st = pt.state[i]
+        li = pt.lam[i]
+        dp = self.partial_vec[i]
+        for p in range(self.pair_start[k], self.pair_start[k + 1]):
+            j = self.pair_j[p]
+            term = terms.position_term(li, pt.lam[j], self.pair_scorr[p], self.pair_grad[p])
+            dp += term
+            self.partial_vec[j] -= term  # grad_j W_ji = -grad_i W_ij
+        self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])
+        if st == IN_CUP or st == SPILLED:
+            pt.predicted[i] = terms.apply_correction(i, st, pt.predicted[i], dp, li, s)
+
+    @ti.func
+    def velocity_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
         """Velocity, impulses on the cup, spill + freeze bookkeeping (Algorithm 1 line 21)."""
         pt = self.particles
-        grid = self.grid
-        ti.loop_config(serialize=True)
-        for k in range(self.prm.num_particles):
-            if self.is_row(k):
-                i = grid.row_particle[k]
-                st = pt.state[i]
-                if st == IN_CUP or st == SPILLED:
-                    self.terms.update_velocity(i, st, i // self.prm.particles_per_env,
-                                               pt.predicted[i], s, dt)
-                else:
-                    pt.vel_raw[i] = ti.Vector([0.0, 0.0, 0.0])
+        st = pt.state[i]
+        if st == IN_CUP or st == SPILLED:
+            self.terms.update_velocity(i, st, i // self.prm.particles_per_env,
+                                       pt.predicted[i], s, dt)
+        else:
+            pt.vel_raw[i] = ti.Vector([0.0, 0.0, 0.0])
 
     @ti.func
-    def xsph_and_commit(self):
+    def xsph_and_commit(self, s: ti.i32, dt: ti.f32):
         """XSPH viscosity (17), the SPH curl (15) and x_i = x*_i (Algorithm 1 lines 22-23)."""
-        h2 = ti.static(self.prm.h2)
-        pt = self.particles
-        terms = self.terms
-        grid = self.grid
-        pf = ti.static(pt.predicted)
-        ti.loop_config(serialize=True)
-        for k in range(self.prm.num_particles):
-            if self.is_row(k):
-                i = grid.row_particle[k]
-                st = pt.state[i]
-                vi = pt.vel_raw[i]
-                pi = pf[i]
-                acc = self.partial_vec[i]
-                curl = self.partial_grad[i]
-                for p in range(self.pair_start[k], self.pair_start[k + 1]):
-                    j = self.pair_j[p]
-                    dv = pi - pf[j]
-                    r2 = dv.dot(dv)
-                    if r2 < h2:
-                        dvel = terms.xsph_term(vi, pt.vel_raw[j], terms.poly6(r2))
-                        acc += dvel
-                        self.partial_vec[j] -= dvel
-                        if ti.static(self.prm.vorticity > 0):
-                            if r2 > 1e-14:
-                                c = terms.curl_term(vi, pt.vel_raw[j],
-                                                    terms.spiky_grad(dv, ti.sqrt(r2)))
-                                curl += c
-                                self.partial_grad[j] += c  # symmetric in i, j
-                self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])
-                self.partial_grad[i] = ti.Vector([0.0, 0.0, 0.0])
-                terms.commit_velocity(i, st, vi, acc, curl, pf[i])
+        self.for_each_row(self.xsph_row, s, dt)
 
     @ti.func
-    def vorticity_confinement(self, dt: ti.f32):
-        """eta = grad |omega| and the confinement velocity (16)."""
+    def xsph_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
         h2 = ti.static(self.prm.h2)
         pt = self.particles
         terms = self.terms
-        grid = self.grid
-        pf = ti.static(pt.predicted)
-        ti.loop_config(serialize=True)
-        for k in range(self.prm.num_particles):
-            if self.is_row(k):
-                i = grid.row_particle[k]
-                st = pt.state[i]
-                pi = pf[i]
-                wi = pt.omega[i].norm()
-                eta = self.partial_vec[i]
-                for p in range(self.pair_start[k], self.pair_start[k + 1]):
-                    j = self.pair_j[p]
-                    dv = pi - pf[j]
-                    r2 = dv.dot(dv)
-                    if r2 < h2 and r2 > 1e-14:
-                        c = terms.vorticity_gradient_term(
-                            wi, pt.omega[j].norm(), terms.spiky_grad(dv, ti.sqrt(r2)))
-                        eta += c
-                        self.partial_vec[j] += c  # both factors flip sign for j
-                self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])
-                if st == IN_CUP or st == SPILLED:
-                    terms.confine_vorticity(i, eta, dt)
+        vi = pt.vel_raw[i]
+        pi = pt.predicted[i]
+        acc = self.partial_vec[i]
+        curl = self.partial_grad[i]
+        for p in range(self.pair_start[k], self.pair_start[k + 1]):
+            j = self.pair_j[p]
+            dv = pi - pt.predicted[j]
+            r2 = dv.dot(dv)
+            if r2 < h2:
+                dvel = terms.xsph_term(vi, pt.vel_raw[j], terms.poly6(r2))
+                acc += dvel
+                self.partial_vec[j] -= dvel
+                if ti.static(self.prm.vorticity > 0):
+                    if r2 > 1e-14:
+                        c = terms.curl_term(vi, pt.vel_raw[j], terms.spiky_grad(dv, ti.sqrt(r2)))
+                        curl += c
+                        self.partial_grad[j] += c  # symmetric in i, j
+        self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])
+        self.partial_grad[i] = ti.Vector([0.0, 0.0, 0.0])
+        terms.commit_velocity(i, pt.state[i], vi, acc, curl, pi)
+
+    @ti.func
+    def vorticity_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
+        """eta = grad |omega| and the confinement velocity (16)."""
+        pt = self.particles
+        terms = self.terms
+        st = pt.state[i]
+        pi = pt.predicted[i]
+        wi = pt.omega[i].norm()
+        eta = self.partial_vec[i]
+        for p in range(self.pair_start[k], self.pair_start[k + 1]):
+            j = self.pair_j[p]
+            dv = pi - pt.predicted[j]
+            r2 = dv.dot(dv)
+            if r2 < ti.static(self.prm.h2) and r2 > 1e-14:
+                c = terms.vorticity_gradient_term(wi, pt.omega[j].norm(),
+                                                  terms.spiky_grad(dv, ti.sqrt(r2)))
+                eta += c
+                self.partial_vec[j] += c  # both factors flip sign for j
+        self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])
+        if st == IN_CUP or st == SPILLED:
+            terms.confine_vorticity(i, eta, dt)
 
     @ti.func
     def lambda_row(self, i: ti.i32, k: ti.i32, buf: ti.template()) -> ti.f32:

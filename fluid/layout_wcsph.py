@@ -26,12 +26,9 @@ import numpy as np
 import taichi as ti
 from numpy.typing import NDArray
 
-from .constraints import PBFConstraints
-from .geometry import CupGeometry
 from .layout_half import HalfPairLoops
-from .neighbours import NeighbourGrid
-from .params import GRAVITY, SolverParams
-from .particles import IN_CUP, SPILLED, ParticleFields
+from .params import GRAVITY
+from .particles import IN_CUP, SPILLED
 
 # Range of the integrated density rho / rho_0 (``density_rate_pass``).
 DENSITY_BOUNDS = (0.5, 2.0)
@@ -41,12 +38,11 @@ DENSITY_BOUNDS = (0.5, 2.0)
 class WcsphPairLoops(HalfPairLoops):
     """WCSPH on the half layout's pair lists and partial sums (CPU, one serial launch)."""
 
-    def __init__(self, prm: SolverParams, particles: ParticleFields, geometry: CupGeometry,
-                 grid: NeighbourGrid, terms: PBFConstraints) -> None:
-        super().__init__(prm, particles, geometry, grid, terms)
+    def allocate(self) -> None:
+        super().allocate()
         # a_cup - g per env (m/s^2, world): the pressure gradient per unit density of liquid
         # moving with its cup, the reference the density diffusion leaves alone.
-        self.specific_force = ti.Vector.field(3, ti.f32, prm.num_envs)
+        self.specific_force = ti.Vector.field(3, ti.f32, self.prm.num_envs)
 
     def set_cup_acceleration(self, acceleration: NDArray[np.float64]) -> None:
         """The cups' accelerations (num_envs, 3) in m/s^2 over the coming step."""
@@ -84,31 +80,26 @@ class WcsphPairLoops(HalfPairLoops):
     def pair_passes(self, s: ti.i32, dt: ti.f32):
         self.build_pair_lists()
         if ti.static(self.prm.density_mode == "continuity"):
-            self.pressure_pass()
+            self.for_each_row(self.pressure_row, s, dt)
         else:
-            self.density_pass()
-        self.force_pass(s, dt)
-        self.update_velocities(s, dt)
+            self.for_each_row(self.density_row, s, dt)
+        self.for_each_row(self.force_row, s, dt)
+        self.for_each_row(self.velocity_row, s, dt)
         if ti.static(self.prm.density_mode == "continuity"):
-            self.density_rate_pass(dt)
+            self.density_rate_pass(s, dt)
         if ti.static(self.prm.xsph > 0 or self.prm.vorticity > 0):
-            self.xsph_and_commit()
+            self.xsph_and_commit(s, dt)
         else:
-            self.commit()
+            self.for_each_row(self.commit_row, s, dt)
         if ti.static(self.prm.vorticity > 0):
-            self.vorticity_confinement(dt)
+            self.for_each_row(self.vorticity_row, s, dt)
 
     @ti.func
-    def commit(self):
+    def commit_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
         """x_i = x*_i, v_i = the updated velocity, without a pair loop (no XSPH)."""
         pt = self.particles
         zero = ti.Vector([0.0, 0.0, 0.0])
-        ti.loop_config(serialize=True)
-        for k in range(self.prm.num_particles):
-            if self.is_row(k):
-                i = self.grid.row_particle[k]
-                self.terms.commit_velocity(i, pt.state[i], pt.vel_raw[i], zero, zero,
-                                           pt.predicted[i])
+        self.terms.commit_velocity(i, pt.state[i], pt.vel_raw[i], zero, zero, pt.predicted[i])
 
     @ti.func
     def pressure_term(self, rho: ti.f32, st: ti.i32) -> ti.f32:
@@ -119,50 +110,37 @@ class WcsphPairLoops(HalfPairLoops):
         return q
 
     @ti.func
-    def density_pass(self):
+    def density_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
         """rho~_i = sum_j W~_ij + Psi~(d_i) and q_i = p_i / (rho_0 rho~_i^2) into ``lam``."""
         pt = self.particles
         terms = self.terms
-        grid = self.grid
-        pf = ti.static(pt.predicted)
-        ti.loop_config(serialize=True)
-        for k in range(self.prm.num_particles):
-            if self.is_row(k):
-                i = grid.row_particle[k]
-                pi = pf[i]
-                rho = terms.poly6(0.0) + self.partial_rho[i]
-                for p in range(self.pair_start[k], self.pair_start[k + 1]):
-                    j = self.pair_j[p]
-                    w, g, _ = terms.pair_terms(pi - pf[j])
-                    self.pair_grad[p] = g
-                    rho += w
-                    self.partial_rho[j] += w
-                self.partial_rho[i] = 0.0
-                st = pt.state[i]
-                if st == IN_CUP and pt.wall_dist[i] < self.prm.h:
-                    rho += terms.wall_table(terms.wall_density_table, pt.wall_dist[i])
-                pt.lam[i] = self.pressure_term(rho, st)
+        pi = pt.predicted[i]
+        rho = terms.poly6(0.0) + self.partial_rho[i]
+        for p in range(self.pair_start[k], self.pair_start[k + 1]):
+            j = self.pair_j[p]
+            w, g, _ = terms.pair_terms(pi - pt.predicted[j])
+            self.pair_grad[p] = g
+            rho += w
+            self.partial_rho[j] += w
+        self.partial_rho[i] = 0.0
+        st = pt.state[i]
+        if st == IN_CUP and pt.wall_dist[i] < self.prm.h:
+            rho += terms.wall_table(terms.wall_density_table, pt.wall_dist[i])
+        pt.lam[i] = self.pressure_term(rho, st)
 
     @ti.func
-    def pressure_pass(self):
+    def pressure_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
         """q_i = p_i / (rho_0 rho~_i^2) from the integrated density into ``lam``, and each
         pair's grad W~_ij at x^n for the force and density-rate passes."""
         pt = self.particles
-        grid = self.grid
-        ti.loop_config(serialize=True)
-        for k in range(self.prm.num_particles):
-            if self.is_row(k):
-                i = grid.row_particle[k]
-                pi = pt.pos[i]
-                for p in range(self.pair_start[k], self.pair_start[k + 1]):
-                    _, g, _ = self.terms.pair_terms(pi - pt.pos[self.pair_j[p]])
-                    self.pair_grad[p] = g
-                st = pt.state[i]
-                rho = pt.density[i]
-                pt.lam[i] = self.pressure_term(rho, st)
+        pi = pt.pos[i]
+        for p in range(self.pair_start[k], self.pair_start[k + 1]):
+            _, g, _ = self.terms.pair_terms(pi - pt.pos[self.pair_j[p]])
+            self.pair_grad[p] = g
+        pt.lam[i] = self.pressure_term(pt.density[i], pt.state[i])
 
     @ti.func
-    def density_rate_pass(self, dt: ti.f32):
+    def density_rate_pass(self, s: ti.i32, dt: ti.f32):
         """rho~_i += dt d rho~_i/dt, delta-SPH (Molteni & Colagrossi 2009, with the
         hydrostatic correction of Fourtakas et al. 2019):
         d rho~_i/dt = sum_j (v_i - v_j) . grad W~_ij
@@ -178,99 +156,91 @@ class WcsphPairLoops(HalfPairLoops):
         was given, so one at the free surface stays at rest density and the liquid below it
         keeps its hydrostatic head, where the kernel-deficient sum drops a kernel-deep layer
         to zero pressure (``docs/liquid.md``)."""
+        self.for_each_row(self.density_rate_row, s, dt)
+        self.for_each_row(self.density_update_row, s, dt)
+
+    @ti.func
+    def density_rate_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
         pt = self.particles
-        grid = self.grid
         diffusion = ti.static(2.0 * self.prm.density_diffusion * self.prm.h
                               * self.prm.sound_speed)
         inv_c2 = ti.static(1.0 / self.prm.sound_speed ** 2)
-        P = ti.static(self.prm.particles_per_env)
         eta2 = ti.static(0.01 * self.prm.h2)
-        ti.loop_config(serialize=True)
-        for k in range(self.prm.num_particles):
-            if self.is_row(k):
-                i = grid.row_particle[k]
-                pi = pt.pos[i]
-                vi = pt.vel_raw[i]
-                ri = pt.density[i]
-                rate = self.partial_rho[i]
-                gradient = inv_c2 * self.specific_force[i // P]  # -grad rho~H
-                in_cup = pt.state[i] == IN_CUP
-                for p in range(self.pair_start[k], self.pair_start[k + 1]):
-                    j = self.pair_j[p]
-                    g = self.pair_grad[p]
-                    dx = pi - pt.pos[j]
-                    flux = (vi - pt.vel_raw[j]).dot(g)  # symmetric in i, j
-                    # A pair that has left the cup (a pouring stream) is not at rest in it.
-                    reference = 0.0
-                    if in_cup or pt.state[j] == IN_CUP:
-                        reference = gradient.dot(dx)
-                    jump = pt.density[j] - ri - reference
-                    diff = -diffusion * jump * dx.dot(g) / (dx.dot(dx) + eta2)  # antisymmetric
-                    rate += flux + diff
-                    self.partial_rho[j] += flux - diff
-                self.partial_rho[i] = 0.0
-                pt.density_rate[i] = rate
-        ti.loop_config(serialize=True)
-        for k in range(self.prm.num_particles):
-            if self.is_row(k):
-                i = grid.row_particle[k]
-                st = pt.state[i]
-                if st == IN_CUP or st == SPILLED:
-                    # The explicit diffusion is stable while each particle's couplings sum
-                    # under ~1 / (dt delta h c); particles packed far closer than a spacing
-                    # (liquid pooled in a cup lying on its side) exceed that and the density
-                    # grows without bound. The bounds are far outside any liquid state
-                    # (compression at rest: g d / c^2, a few percent) and turn such a cluster
-                    # into a strong repulsion instead.
-                    pt.density[i] = ti.min(ti.max(pt.density[i] + dt * pt.density_rate[i],
-                                                  ti.static(DENSITY_BOUNDS[0])),
-                                           ti.static(DENSITY_BOUNDS[1]))
+        pi = pt.pos[i]
+        vi = pt.vel_raw[i]
+        ri = pt.density[i]
+        rate = self.partial_rho[i]
+        gradient = inv_c2 * self.specific_force[i // self.prm.particles_per_env]  # -grad rho~H
+        in_cup = pt.state[i] == IN_CUP
+        for p in range(self.pair_start[k], self.pair_start[k + 1]):
+            j = self.pair_j[p]
+            g = self.pair_grad[p]
+            dx = pi - pt.pos[j]
+            flux = (vi - pt.vel_raw[j]).dot(g)  # symmetric in i, j
+            # A pair that has left the cup (a pouring stream) is not at rest in it.
+            reference = 0.0
+            if in_cup or pt.state[j] == IN_CUP:
+                reference = gradient.dot(dx)
+            jump = pt.density[j] - ri - reference
+            diff = -diffusion * jump * dx.dot(g) / (dx.dot(dx) + eta2)  # antisymmetric
+            rate += flux + diff
+            self.partial_rho[j] += flux - diff
+        self.partial_rho[i] = 0.0
+        pt.density_rate[i] = rate
 
     @ti.func
-    def force_pass(self, s: ti.i32, dt: ti.f32):
+    def density_update_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
+        pt = self.particles
+        st = pt.state[i]
+        if st == IN_CUP or st == SPILLED:
+            # The explicit diffusion is stable while each particle's couplings sum under
+            # ~1 / (dt delta h c); particles packed far closer than a spacing (liquid pooled
+            # in a cup lying on its side) exceed that and the density grows without bound.
+            # The bounds are far outside any liquid state (compression at rest: g d / c^2, a
+            # few percent) and turn such a cluster into a strong repulsion instead.
+            pt.density[i] = ti.min(ti.max(pt.density[i] + dt * pt.density_rate[i],
+                                          ti.static(DENSITY_BOUNDS[0])),
+                                   ti.static(DENSITY_BOUNDS[1]))
+
+    @ti.func
+    def force_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
         """a_i = -sum_j (q_i + q_j + Pi_ij) grad W~_ij - 2 q_i grad Psi~ + g, plus the laminar
         viscosity 2 nu sum_j (x_ij . grad W~_ij) / (|x_ij|^2 + eta^2) v_ij, then
         v_i += dt a_i, x_i + dt v_i projected onto the boundary into ``predicted``."""
         pt = self.particles
         terms = self.terms
-        grid = self.grid
-        pf = ti.static(pt.predicted)
         visc = ti.static(self.prm.artificial_viscosity * self.prm.sound_speed * self.prm.h)
         eta2 = ti.static(0.01 * self.prm.h2)
-        ti.loop_config(serialize=True)
-        for k in range(self.prm.num_particles):
-            if self.is_row(k):
-                i = grid.row_particle[k]
-                st = pt.state[i]
-                qi = pt.lam[i]
-                vi = pt.vel[i]
-                pi = pf[i]
-                acc = self.partial_vec[i]
-                for p in range(self.pair_start[k], self.pair_start[k + 1]):
-                    j = self.pair_j[p]
-                    dx = pi - pf[j]
-                    vr = (vi - pt.vel[j]).dot(dx)
-                    pij = 0.0
-                    if vr < 0.0:  # approaching: Monaghan's viscosity (1992), mu_ij < 0
-                        pij = -visc * vr / (dx.dot(dx) + eta2)
-                    g = self.pair_grad[p]
-                    term = -(qi + pt.lam[j] + pij) * g
-                    if ti.static(self.prm.viscosity > 0):
-                        # Morris et al. (1997) with rho_j ~ rho_0: m_j grad W_ij / rho_0 is g.
-                        term += (ti.static(2.0 * self.prm.viscosity) * dx.dot(g)
-                                 / (dx.dot(dx) + eta2)) * (vi - pt.vel[j])
-                    acc += term
-                    self.partial_vec[j] -= term
-                self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])
-                if st == IN_CUP or st == SPILLED:
-                    if st == IN_CUP and pt.wall_dist[i] < self.prm.h:
-                        gw = terms.wall_table(terms.wall_gradient_table, pt.wall_dist[i])
-                        acc -= 2.0 * qi * gw * pt.wall_normal[i]
-                    acc[2] -= GRAVITY
-                    v = vi + dt * acc
-                    x = pt.pos[i] + dt * v
-                    xn, d, nw = self.geometry.project(x, pt.pos[i], st,
-                                                      i // self.prm.particles_per_env, s + 1)
-                    pt.wall_dist[i] = d
-                    pt.wall_normal[i] = nw
-                    pf[i] = xn
+        st = pt.state[i]
+        qi = pt.lam[i]
+        vi = pt.vel[i]
+        pi = pt.predicted[i]
+        acc = self.partial_vec[i]
+        for p in range(self.pair_start[k], self.pair_start[k + 1]):
+            j = self.pair_j[p]
+            dx = pi - pt.predicted[j]
+            vr = (vi - pt.vel[j]).dot(dx)
+            pij = 0.0
+            if vr < 0.0:  # approaching: Monaghan's viscosity (1992), mu_ij < 0
+                pij = -visc * vr / (dx.dot(dx) + eta2)
+            g = self.pair_grad[p]
+            term = -(qi + pt.lam[j] + pij) * g
+            if ti.static(self.prm.viscosity > 0):
+                # Morris et al. (1997) with rho_j ~ rho_0: m_j grad W_ij / rho_0 is g.
+                term += (ti.static(2.0 * self.prm.viscosity) * dx.dot(g)
+                         / (dx.dot(dx) + eta2)) * (vi - pt.vel[j])
+            acc += term
+            self.partial_vec[j] -= term
+        self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])
+        if st == IN_CUP or st == SPILLED:
+            if st == IN_CUP and pt.wall_dist[i] < self.prm.h:
+                gw = terms.wall_table(terms.wall_gradient_table, pt.wall_dist[i])
+                acc -= 2.0 * qi * gw * pt.wall_normal[i]
+            acc[2] -= GRAVITY
+            v = vi + dt * acc
+            x = pt.pos[i] + dt * v
+            xn, d, nw = self.geometry.project(x, pt.pos[i], st,
+                                              i // self.prm.particles_per_env, s + 1)
+            pt.wall_dist[i] = d
+            pt.wall_normal[i] = nw
+            pt.predicted[i] = xn

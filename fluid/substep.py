@@ -39,6 +39,10 @@ class SubstepLoops:
         self.geometry = geometry
         self.grid = grid
         self.terms = terms
+        self.allocate()
+
+    def allocate(self) -> None:
+        """Create the layout's own fields (``self.prm`` and the shared parts are set)."""
 
     def run_step(self, pose_mats: NDArray[np.float32], n: int, dt: float,
                  out: NDArray[np.float32]) -> None:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from policies.keyframe import render
 from policies.keyframe.configuration_keyframe import KeyframeConfig, get_config
 from policies.keyframe.inference import phase_id
 from policies.keyframe.pointcloud import (
@@ -16,15 +17,6 @@ from policies.keyframe.pointcloud import (
     crop,
     fuse_cameras,
     random_se3_augmentation,
-)
-from policies.keyframe.render import (
-    VIEWS,
-    check_views,
-    lift_heatmaps,
-    normalize,
-    project,
-    render_views,
-    target_heatmaps,
 )
 from policies.keyframe.rotation import (
     bins_to_angles,
@@ -85,8 +77,8 @@ def test_orthographic_zbuffer_keeps_the_nearest_point():
                     [0.0, 0.0, 3.0]],  # outside the box: dropped
                    [[0, 0, 1], [1, 0, 0], [0, 1, 0], [1, 1, 1]])
     center, half = torch.zeros(1, 3), torch.ones(1, 3)
-    views = check_views(["top", "front", "side"])
-    images = render_views(cloud, center, half, views, size=4)
+    views = render.check_views(["top", "front", "side"])
+    images = render.render_views(cloud, center, half, views, size=4)
     top, front = images[0, 0], images[0, 1]
     # top: u = x, v = y; (0.05, 0.05) -> pixel (2, 2). The camera is above: z = 0.5 wins.
     torch.testing.assert_close(top[0:3, 2, 2], torch.tensor([1.0, 0.0, 0.0]))
@@ -103,7 +95,8 @@ def test_orthographic_zbuffer_keeps_the_nearest_point():
 def test_zbuffer_front_view_occlusion():
     # Same (y, z), different x: the front camera (at +x) sees the larger x.
     cloud = _cloud([[-0.5, 0.1, 0.1], [0.6, 0.1, 0.1]], [[0, 0, 1], [1, 0, 0]])
-    images = render_views(cloud, torch.zeros(1, 3), torch.ones(1, 3), check_views(["front"]), 8)
+    images = render.render_views(cloud, torch.zeros(1, 3), torch.ones(1, 3),
+                                 render.check_views(["front"]), 8)
     occupied = images[0, 0, 7].nonzero()
     assert len(occupied) == 1
     v, u = occupied[0].tolist()
@@ -112,20 +105,20 @@ def test_zbuffer_front_view_occlusion():
 
 @pytest.mark.parametrize("size", [8, 16])
 def test_lifting_recovers_a_planted_point_exactly(size):
-    views = check_views(list(VIEWS))
+    views = render.check_views(list(render.VIEWS))
     # A non-cubic box: the lifting works in box coordinates.
     center, half = torch.tensor([[0.6, 0.0, 0.2]]), torch.tensor([[0.4, 0.4, 0.25]])
     cell = torch.tensor([[3, size - 2, 5]])
     planted = center + ((cell + 0.5) / size * 2 - 1) * half
-    norm = normalize(planted[:, None], center, half)[:, 0]
+    norm = render.normalize(planted[:, None], center, half)[:, 0]
     logits = torch.zeros(1, len(views), size, size)
     for i, view in enumerate(views):
-        u, v = project(norm, view, size)[0].floor().long().tolist()
+        u, v = render.project(norm, view, size)[0].floor().long().tolist()
         logits[0, i, v, u] = 8.0
-    lifted, _ = lift_heatmaps(logits, views)
+    lifted, _ = render.lift_heatmaps(logits, views)
     torch.testing.assert_close(center + lifted * half, planted, atol=1e-6, rtol=0)
     # The Gaussian training targets peak at the same pixels.
-    targets = target_heatmaps(norm, views, size, sigma_px=1.0)
+    targets = render.target_heatmaps(norm, views, size, sigma_px=1.0)
     torch.testing.assert_close(targets.flatten(2).sum(-1), torch.ones(1, len(views)))
     assert torch.equal(targets.flatten(2).argmax(-1), logits.flatten(2).argmax(-1))
 

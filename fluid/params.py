@@ -113,10 +113,9 @@ class SolverParams:
     def build(config: LiquidConfig, *, num_envs: int, particles_per_env: int, pair_loops: str,
               is_cpu: bool, rest_density: float) -> SolverParams:
         """The constants of a solver for ``config`` (its ``pair_loops`` already resolved)."""
-        spacing, smoothing_ratio = config.particle_spacing, config.smoothing_ratio
         scheme = _scheme_terms(config)
-        s = float(spacing)
-        h = smoothing_ratio * s
+        s = float(config.particle_spacing)
+        h = config.smoothing_ratio * s
         s0, g0 = lattice_constants(s, h)
         c_poly6 = 315.0 / (64.0 * math.pi * h**9) / s0
         # Verlet candidate lists: every same-env particle within h + skin at the last rebuild.

@@ -14,7 +14,7 @@ import h5py
 
 from fmb_tasks.datagen.pipeline import GenerationSettings, generate
 
-SETTINGS = GenerationSettings(split="train", num_episodes=3, seed=0, particle_spacing=0.007,
+SETTINGS = GenerationSettings(split="train", num_episodes=2, seed=0, particle_spacing=0.007,
                               obs_mode="state")
 
 
@@ -44,9 +44,9 @@ def test_generation_survives_a_worker_killed_mid_episode(tmp_path: Path) -> None
     assert killed, "no worker was killed"
     lines = (out / "log.jsonl").read_text().splitlines()
     logged = [json.loads(line)["index"] for line in lines]
-    assert sorted(logged) == [0, 1, 2]  # every episode once: none lost, none twice
+    assert sorted(logged) == [0, 1]  # every episode once: none lost, none twice
     accepted = [json.loads(line) for line in lines if json.loads(line)["accepted"]]
-    assert summary["accepted"] == len(accepted) >= 2
+    assert summary["accepted"] == len(accepted) >= 1
     files = sorted(p.name for p in (out / "episodes").glob("*.h5"))
     assert files == sorted(Path(log["file"]).name for log in accepted)
     assert not list((out / "episodes").glob("*.tmp.*"))

@@ -38,7 +38,7 @@ class PBFConfig(LiquidConfig):
     iterate x* (the paper's closest-point projection), or "start", at the substep's start
     positions x^n, the direction SHAKE (Ryckaert, Ciccotti & Berendsen 1977) moves along.
     The closest-point projection removes some of the motion along the constraint surface each
-    substep; "start" halves the first slosh mode's damping at the same cost
+    substep; "start" takes 15-55% off the first slosh mode's damping at the same cost
     (``docs/liquid.md``).  The constraint C_i itself is always evaluated at the iterate."""
 
     def __post_init__(self) -> None:

@@ -38,8 +38,9 @@ class PBFConfig(LiquidConfig):
     iterate x* (the paper's closest-point projection), or "start", at the substep's start
     positions x^n, the direction SHAKE (Ryckaert, Ciccotti & Berendsen 1977) moves along.
     The closest-point projection removes some of the motion along the constraint surface each
-    substep; "start" takes 15-55% off the first slosh mode's damping at the same cost
-    (``docs/liquid.md``).  The constraint C_i itself is always evaluated at the iterate."""
+    substep; with scorr_k 0, "start" measures 15-55% less damping of the first slosh mode at
+    the same cost, but that liquid heats up at rest, and a small scorr_k that keeps it calm
+    stiffens it again (``docs/liquid.md``).  C_i itself is always evaluated at the iterate."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -11,6 +11,11 @@ slope, as in ``steady_tilt``) is printed for each of ``windows`` successive wind
 the ramp, with the spread within each, beside atan(a / g).  Settled windows that agree with
 each other measure the steady surface; a drift from window to window means the transient is
 not over.  Nothing is timed.
+
+The cup keeps speeding up, by a every second: past about 5 m/s the liquid no longer follows
+it (1 s windows after a 1 s ramp at 2 m/s^2: the surface read 16-45 deg in every scheme
+from the third window on, at 5-9 m/s), so the run is refused where the cup would end faster
+than ``MAX_CUP_SPEED``.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from fluid import validation
 from fmb_tasks import cli
 
 DT = 0.005  # s, one host step
+MAX_CUP_SPEED = 4.0  # m/s at the end of the last window (the defaults end at 4 m/s)
 
 
 @dataclass
@@ -70,6 +76,11 @@ def main(args: Args) -> None:
     if args.ramp_seconds <= 0 or args.window_seconds <= DT or args.windows < 1:
         raise ValueError("--ramp-seconds must be > 0, --window-seconds > 0.005 and "
                          "--windows >= 1")
+    end_speed = args.acceleration * (args.ramp_seconds / 2 + args.windows * args.window_seconds)
+    if end_speed > MAX_CUP_SPEED:
+        raise ValueError(f"the cup would end at {end_speed:.1f} m/s; keep --acceleration x "
+                         f"(--ramp-seconds / 2 + --windows x --window-seconds) <= "
+                         f"{MAX_CUP_SPEED} m/s")
     variants = [(v, validation.solver_options(v)) for v in args.variants]
     theory = validation.surface_tilt_deg(args.acceleration)
     cavity = fluid.CupCavity.cylinder(radius=args.radius, height=args.fill + 0.05,

@@ -12,10 +12,10 @@ the ramp, with the spread within each, beside atan(a / g).  Settled windows that
 each other measure the steady surface; a drift from window to window means the transient is
 not over.  Nothing is timed.
 
-The cup keeps speeding up, by a every second: past about 5 m/s the liquid no longer follows
-it (1 s windows after a 1 s ramp at 2 m/s^2: the surface read 16-45 deg in every scheme
-from the third window on, at 5-9 m/s), so the run is refused where the cup would end faster
-than ``MAX_CUP_SPEED``.
+The cup keeps speeding up, by a every second, and the check stops measuring the steady
+surface past a few m/s (1 s windows after a 1 s ramp at 2 m/s^2: from the third window on,
+at 5-9 m/s and 6-25 m from the start, the surface read 16-45 deg in every scheme), so the
+run is refused where the cup would end faster than ``MAX_CUP_SPEED``.
 """
 
 from __future__ import annotations

@@ -12,6 +12,10 @@ SCORR_EXPONENT = 4
 # Where the density constraint's gradients are taken: at the current Jacobi iterate (Macklin
 # & Mueller's projection) or at the substep's start positions x^n (SHAKE).
 CONSTRAINT_GRADIENTS = ("iterate", "start")
+# What each Jacobi iteration does to the lambdas before the position pass: nothing (the
+# paper), or a Shepard average over the kernel (only the density error's smooth part moves
+# particles).
+LAMBDA_SMOOTHING = ("none", "shepard")
 
 
 @dataclass(frozen=True)
@@ -42,6 +46,14 @@ class PBFConfig(LiquidConfig):
     the same cost, but that liquid heats up at rest, and a small scorr_k that keeps it calm
     stiffens it again (``docs/liquid.md``).  C_i itself is always evaluated at the iterate."""
 
+    lambda_smoothing: str = "none"
+    """"none": lambda_i of eq. (11) goes into eq. (14) as it is; "shepard": each iteration
+    first replaces it by its kernel average (W~(0) lambda_i + sum_j W~_ij lambda_j) /
+    (W~(0) + sum_j W~_ij), so that the correction follows the smooth part of the density
+    error, not its particle-scale part.  With scorr_k 0 it brings the first slosh mode and
+    the steady surface tilt onto theory at 1.1x PBF's cost, but not its damping
+    (``docs/liquid.md``)."""
+
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.viscosity != WATER_VISCOSITY:  # PBF's XSPH is numerical, not a viscosity
@@ -50,6 +62,7 @@ class PBFConfig(LiquidConfig):
                 f"is water's {WATER_VISCOSITY} m^2/s, got {self.viscosity!r}")
         self._check_int("solver_iterations", low=1)
         self._check_choice("constraint_gradients", CONSTRAINT_GRADIENTS)
+        self._check_choice("lambda_smoothing", LAMBDA_SMOOTHING)
         self._check_real("relaxation", low=0.0)
         self._check_real("scorr_k", low=0.0)
         self._check_real("scorr_dq", low=0.0, high=1.0, low_open=True, high_open=True)

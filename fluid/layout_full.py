@@ -29,6 +29,7 @@ class FullPairLoops(SubstepLoops):
         self.buffers = [self.particles.predicted, self.predicted_next]
         self.neighbour_count = ti.field(ti.i32, N)
         self.neighbour_ids = ti.field(ti.i32, (N, self.prm.max_neighbours))
+        self.smoothed_lam = ti.field(ti.f32, N if self.prm.smooth_lambda else 1)
 
     def run_step(self, pose_mats: NDArray[np.float32], n: int, dt: float,
                  out: NDArray[np.float32]) -> None:
@@ -94,6 +95,11 @@ class FullPairLoops(SubstepLoops):
                 st = pt.state[i]
                 if st == IN_CUP or st == SPILLED:
                     pt.lam[i] = self.compute_lambda(i, src)
+        if ti.static(self.prm.smooth_lambda):
+            for i in range(self.prm.num_particles):
+                self.smoothed_lam[i] = self.lambda_average(i, src)
+            for i in range(self.prm.num_particles):
+                pt.lam[i] = self.smoothed_lam[i]
         for i in range(self.prm.num_particles):
             st = pt.state[i]
             if st == IN_CUP or st == SPILLED:
@@ -123,6 +129,28 @@ class FullPairLoops(SubstepLoops):
                 dst[i] = src[i]
                 if ti.static(last):
                     pt.vel_raw[i] = ti.Vector([0.0, 0.0, 0.0])
+
+    @ti.func
+    def lambda_average(self, i: ti.i32, buf: ti.template()) -> ti.f32:
+        """The Shepard average of lambda around liquid particle i (``lambda_smoothing=
+        "shepard"``); zero for the others."""
+        pt = self.particles
+        st = pt.state[i]
+        out = 0.0
+        if st == IN_CUP or st == SPILLED:
+            w0 = self.terms.poly6(0.0)
+            num = w0 * pt.lam[i]
+            den = w0
+            for n in range(self.neighbour_count[i]):
+                j = self.neighbour_ids[i, n]
+                dv = buf[i] - buf[j]
+                r2 = dv.dot(dv)
+                if r2 < ti.static(self.prm.h2):
+                    w = self.terms.poly6(r2)
+                    num += w * pt.lam[j]
+                    den += w
+            out = num / den
+        return out
 
     @ti.func
     def xsph_and_commit(self):

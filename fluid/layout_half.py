@@ -44,6 +44,7 @@ class HalfPairLoops(SubstepLoops):
         self.partial_grad2 = ti.field(ti.f32, N)
         self.partial_grad = ti.Vector.field(3, ti.f32, N)
         self.partial_vec = ti.Vector.field(3, ti.f32, N)
+        self.smoothed_lam = ti.field(ti.f32, N if self.prm.smooth_lambda else 1)
 
     def run_step(self, pose_mats: NDArray[np.float32], n: int, dt: float,
                  out: NDArray[np.float32]) -> None:
@@ -122,6 +123,11 @@ class HalfPairLoops(SubstepLoops):
         result as two buffers); so every iteration is the same code, a runtime loop compiled
         once (unrolled, the kernel takes far longer to compile)."""
         self.for_each_row(self.lambda_pass_row, s, dt)
+        if ti.static(self.prm.smooth_lambda):
+            self.for_each_row(self.lambda_average_row, s, dt)
+            ti.loop_config(serialize=True)
+            for i in range(self.prm.num_particles):
+                self.particles.lam[i] = self.smoothed_lam[i]
         self.for_each_row(self.position_row, s, dt)
 
     @ti.func
@@ -130,6 +136,31 @@ class HalfPairLoops(SubstepLoops):
         lam = self.lambda_row(i, k, pt.predicted)
         st = pt.state[i]
         pt.lam[i] = lam if st == IN_CUP or st == SPILLED else 0.0
+
+    @ti.func
+    def lambda_average_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
+        """The Shepard average of lambda around i (``lambda_smoothing="shepard"``), into
+        ``smoothed_lam``: the density and |grad|^2 partial sums (zero between passes) carry
+        the weighted lambdas and the weights."""
+        pt = self.particles
+        w0 = self.terms.poly6(0.0)
+        li = pt.lam[i]
+        num = self.partial_rho[i] + w0 * li
+        den = self.partial_grad2[i] + w0
+        for p in range(self.pair_start[k], self.pair_start[k + 1]):
+            j = self.pair_j[p]
+            dv = pt.predicted[i] - pt.predicted[j]
+            r2 = dv.dot(dv)
+            if r2 < ti.static(self.prm.h2):
+                w = self.terms.poly6(r2)
+                num += w * pt.lam[j]
+                den += w
+                self.partial_rho[j] += w * li
+                self.partial_grad2[j] += w
+        self.partial_rho[i] = 0.0
+        self.partial_grad2[i] = 0.0
+        st = pt.state[i]
+        self.smoothed_lam[i] = num / den if st == IN_CUP or st == SPILLED else 0.0
 
     @ti.func
     def position_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):

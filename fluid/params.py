@@ -30,6 +30,7 @@ class _SchemeTerms:
     scorr_k: float = 0.0
     scorr_dq: float = 0.2  # only a non-zero W(dq) to divide by when scorr_k = 0
     start_gradients: bool = False  # PBF's constraint gradients at x^n (SHAKE)
+    smooth_lambda: bool = False  # PBF's lambdas averaged over the kernel before eq. (14)
     sound_speed: float = 0.0
     artificial_viscosity: float = 0.0
     viscosity: float = 0.0
@@ -42,7 +43,8 @@ def _scheme_terms(config: LiquidConfig) -> _SchemeTerms:
         return _SchemeTerms(solver_iterations=int(config.solver_iterations),
                             relaxation=float(config.relaxation), scorr_k=float(config.scorr_k),
                             scorr_dq=float(config.scorr_dq),
-                            start_gradients=config.constraint_gradients == "start")
+                            start_gradients=config.constraint_gradients == "start",
+                            smooth_lambda=config.lambda_smoothing == "shepard")
     if isinstance(config, WCSPHConfig):
         return _SchemeTerms(sound_speed=float(config.sound_speed),
                             artificial_viscosity=config.effective_artificial_viscosity,
@@ -84,6 +86,7 @@ class SolverParams:
     scorr_coef: float  # -k / G0 of the artificial pressure, eq. (13)
     scorr_w_dq: float  # W~(dq) of eq. (13)
     start_gradients: bool  # grad C at the substep's start positions x^n (SHAKE), not at x*
+    smooth_lambda: bool  # lambda_i replaced by its Shepard kernel average before eq. (14)
     xsph: float  # XSPH coefficient c of eq. (17)
     vorticity: float  # confinement epsilon of eq. (16) (m/s); 0 compiles it out
     margin: float  # particle centres keep this far from every surface (m)
@@ -135,7 +138,6 @@ class SolverParams:
         row_width, rows_yz = 16, 8
         keys_per_env = row_width * rows_yz**2
         num_keys = num_envs * keys_per_env
-        block = 256
         return SolverParams(
             num_envs=num_envs,
             particles_per_env=particles_per_env,
@@ -166,6 +168,7 @@ class SolverParams:
             # in the rho_0 form, scale with h^-6 (explodes).
             scorr_coef=-scheme.scorr_k / g0,
             start_gradients=scheme.start_gradients,
+            smooth_lambda=scheme.smooth_lambda,
             scorr_w_dq=c_poly6 * (h * h - (scheme.scorr_dq * h) ** 2) ** 3,
             xsph=float(config.xsph_viscosity),
             vorticity=float(config.vorticity_epsilon),
@@ -186,7 +189,7 @@ class SolverParams:
             rows_yz=rows_yz,
             keys_per_env=keys_per_env,
             num_keys=num_keys,
-            scan_block=block,
-            num_scan_blocks=(num_keys + block - 1) // block,
+            scan_block=256,
+            num_scan_blocks=(num_keys + 255) // 256,
             max_boxes=int(config.max_boxes),
         )

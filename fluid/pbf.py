@@ -14,7 +14,9 @@ numbers below are the paper's).  With kernels normalised by the rest-lattice sum
   (``constraint_gradients="iterate"``, the paper's closest-point projection) or at the
   substep's start positions x^n (``"start"``: SHAKE, Ryckaert et al. 1977, which moves along
   the constraint directions of x^n and so removes far less of the motion along the
-  constraint surface: half the slosh damping, ``docs/liquid.md``); C_i is always taken at x*;
+  constraint surface, ``docs/liquid.md``); C_i is always taken at x*;
+* with ``lambda_smoothing="shepard"`` each iteration then replaces lambda_i by its kernel
+  average (W~(0) lambda_i + sum_j W~_ij lambda_j) / (W~(0) + sum_j W~_ij) before (14);
 * position correction (12)-(14): Delta p_i = sum_j (lambda_i + lambda_j + s_corr) grad W~_ij,
   s_corr = -k (W~_ij / W~(dq))^4 / G0 (``scorr_k``, ``scorr_dq``; k scale free through G0);
 * velocity v = (x* - x) / dt, then XSPH (17): v_i += c sum_j (v_j - v_i) W~_ij

@@ -40,7 +40,8 @@ OPTION_ALIASES = {"substep": "max_substep_dt", "xsph": "xsph_viscosity",
                   "iterations": "solver_iterations", "density": "density_mode",
                   "delta": "density_diffusion", "gradients": "constraint_gradients"}
 _INTEGER_OPTIONS = ("solver_iterations",)
-_TEXT_OPTIONS = ("scheme", "density_mode", "pair_loops", "constraint_gradients")
+_TEXT_OPTIONS = ("scheme", "density_mode", "pair_loops", "constraint_gradients",
+                 "lambda_smoothing")
 
 
 def solver_options(text: str) -> dict[str, Any]:

@@ -210,6 +210,24 @@ def test_start_gradients_are_the_same_solver_in_both_layouts(cup_sim: fluid.PBFF
     assert np.nanmedian(gap) > 1e-5
 
 
+def test_shepard_lambdas_are_the_same_solver_in_both_layouts(cup_sim: fluid.PBFFluid,
+                                                             settled_state) -> None:
+    """``lambda_smoothing="shepard"`` (lambdas averaged over the kernel before the position
+    pass) computes the same physics in both pair layouts, frozen neighbours included, and
+    it is not the default projection."""
+    half = _like(cup_sim, lambda_smoothing="shepard", scorr_k=0.0)
+    _assert_layouts_agree(half, _like(cup_sim, pair_loops="full", lambda_smoothing="shepard",
+                                      scorr_k=0.0), settled_state)
+    plain = _like(cup_sim, scorr_k=0.0)
+    plain.load_state_dict(settled_state)
+    half.load_state_dict(settled_state)
+    for k in range(3):
+        for sim in (plain, half):
+            sim.step(pose(0.004 * (k + 1)), DT)
+    gap = np.linalg.norm(plain.positions()[0] - half.positions()[0], axis=1)
+    assert np.nanmedian(gap) > 1e-5
+
+
 def _like(sim: fluid.PBFFluid, **options) -> fluid.PBFFluid:
     """A solver for ``sim``'s cup and fill with other config fields."""
     return fluid.PBFFluid(sim.cavities[0], fill_height=float(sim.fill_height[0]),

@@ -69,6 +69,7 @@ def test_pbf_fields_are_checked() -> None:
     _one_line_error(PBFConfig, "scorr_n", 2)  # n = 4 is compiled into the kernels
     assert "valid value is water's" in _one_line_error(PBFConfig, "viscosity", 1e-3)
     assert "('iterate', 'start')" in _one_line_error(PBFConfig, "constraint_gradients", "end")
+    assert "('none', 'shepard')" in _one_line_error(PBFConfig, "lambda_smoothing", "gauss")
 
 
 def test_wcsph_fields_are_checked() -> None:

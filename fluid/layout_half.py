@@ -44,7 +44,6 @@ class HalfPairLoops(SubstepLoops):
         self.partial_grad2 = ti.field(ti.f32, N)
         self.partial_grad = ti.Vector.field(3, ti.f32, N)
         self.partial_vec = ti.Vector.field(3, ti.f32, N)
-        self.smoothed_lam = ti.field(ti.f32, N if self.prm.smooth_lambda else 1)
 
     def run_step(self, pose_mats: NDArray[np.float32], n: int, dt: float,
                  out: NDArray[np.float32]) -> None:
@@ -125,9 +124,6 @@ class HalfPairLoops(SubstepLoops):
         self.for_each_row(self.lambda_pass_row, s, dt)
         if ti.static(self.prm.smooth_lambda):
             self.for_each_row(self.lambda_average_row, s, dt)
-            ti.loop_config(serialize=True)
-            for i in range(self.prm.num_particles):
-                self.particles.lam[i] = self.smoothed_lam[i]
         self.for_each_row(self.position_row, s, dt)
 
     @ti.func
@@ -139,9 +135,10 @@ class HalfPairLoops(SubstepLoops):
 
     @ti.func
     def lambda_average_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
-        """The Shepard average of lambda around i (``lambda_smoothing="shepard"``), into
-        ``smoothed_lam``: the density and |grad|^2 partial sums (zero between passes) carry
-        the weighted lambdas and the weights."""
+        """The Shepard average of lambda around i (``lambda_smoothing="shepard"``), in place:
+        the density and |grad|^2 partial sums (zero between passes) carry the earlier rows'
+        weighted lambdas and weights, and no later row reads lambda_i, so row i may
+        overwrite it."""
         pt = self.particles
         w0 = self.terms.poly6(0.0)
         li = pt.lam[i]
@@ -160,7 +157,7 @@ class HalfPairLoops(SubstepLoops):
         self.partial_rho[i] = 0.0
         self.partial_grad2[i] = 0.0
         st = pt.state[i]
-        self.smoothed_lam[i] = num / den if st == IN_CUP or st == SPILLED else 0.0
+        pt.lam[i] = num / den if st == IN_CUP or st == SPILLED else 0.0
 
     @ti.func
     def position_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):

@@ -88,7 +88,7 @@ def ring_down(args: Args, options: dict) -> dict[str, NDArray]:
     for _ in range(int(round(REST_WINDOW / DT))):
         sim.step(np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]), DT)
         x, v = sim.positions()[0], sim.velocities()[0]
-        keep = np.isfinite(x[:, 0])
+        keep = np.isfinite(x[:, 0]) & (sim.particle_states()[0] == IN_CUP)
         at_rest.append(split_kinetic(x[keep], v[keep], mass, args.bin))
     x0 = sim.positions()[0]
     rest_potential = mass * validation.GRAVITY * float(x0[np.isfinite(x0[:, 0]), 2].sum())
@@ -142,6 +142,7 @@ def main(args: Args) -> None:
               + ", ".join(f"{k} {rate:.2f}" for k, rate in rates.items())
               + f"; as zeta: coherent {rates['coherent'] / per_zeta:.3f}, mechanical "
               f"{rates['mechanical'] / per_zeta:.3f}")
+
 
 if __name__ == "__main__":
     cli.run(main, Args)

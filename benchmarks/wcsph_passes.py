@@ -58,33 +58,20 @@ def main(args: Args) -> None:
         loops.build_pair_lists()
 
     @ti.kernel
-    def pressure():
-        loops.pressure_pass()
-
-    @ti.kernel
     def force():
-        loops.force_pass(0, dt)
-
-    @ti.kernel
-    def velocities():
-        loops.update_velocities(0, dt)
+        loops.for_each_row(loops.force_row, 0, dt)
 
     @ti.kernel
     def density_rate():
-        loops.density_rate_pass(dt)
-
-    @ti.kernel
-    def commit():
-        loops.commit()
+        loops.for_each_row(loops.density_rate_row, 0, dt)
 
     @ti.kernel
     def substep():
         loops.substep_body(0, dt)
 
     passes = {"prediction + neighbour grid": neighbours, "pair lists within h": pair_lists,
-              "pressure term + kernel gradients": pressure, "force + boundary": force,
-              "velocity bookkeeping": velocities, "density rate (delta-SPH)": density_rate,
-              "commit": commit}
+              "force, boundary, velocity bookkeeping": force,
+              "density rate (delta-SPH) + commit": density_rate}
     timed = {**passes, "whole substep": substep}
     for kernel in timed.values():  # compile
         kernel()

@@ -8,15 +8,17 @@ pressure gradient, Monaghan's artificial viscosity alpha, and symplectic Euler
 (v += dt a(x, v); x += dt v), which keeps the energy of an undamped oscillation bounded.
 
 A substep: neighbour lists at x (``substep.py``, with a prediction that does not move the
-particle), a density pass (rho_i and the pressure term p_i / rho_i^2), a force pass (pressure,
-viscosity, the wall's virtual particles at the wall density Psi~ and gravity) that advances the
-velocity and position, the boundary projection as a safety net, then the shared velocity
-bookkeeping (impulse on the cup, spill and freeze) and XSPH.  Kernels are the PBF solver's
-normalised ones (``constraints.py``), so m_j grad W_ij / rho_0 is grad W~_ij.
+particle), then passes over the pair lists, each completing a row (particle) before the next:
+with "summation" a density pass (rho_i and the pressure term q_i = p_i / (rho_0 rho~_i^2));
+a force pass (pressure, viscosity, the wall's virtual particles at the wall density Psi~ and
+gravity) that advances the velocity and position, projects onto the boundary as a safety net
+and does the shared velocity bookkeeping (impulse on the cup, spill and freeze); with
+"continuity" a density-rate pass; then XSPH or the commit of the new positions.  Kernels are
+the PBF solver's normalised ones (``constraints.py``), so m_j grad W_ij / rho_0 is grad W~_ij.
 
 The density comes in two ways (``density_mode``).  "summation": rho~_i = sum_j W~_ij + Psi~,
 evaluated in the density pass.  "continuity" (the default): rho~_i is a state variable; the
-density pass only turns it into the pressure term, and after the force pass a rate pass
+force pass reads q from it and caches each pair's grad W~_ij at x^n, and the rate pass then
 integrates delta-SPH's continuity equation with the new velocities, while the wall's part
 Psi~(d_i) is updated from the wall distance at each substep's start.
 """
@@ -30,7 +32,7 @@ from .layout_half import HalfPairLoops
 from .params import GRAVITY
 from .particles import IN_CUP, SPILLED
 
-# Range of the integrated density rho / rho_0 (``density_rate_pass``).
+# Range of the integrated density rho / rho_0 (``density_rate_row``).
 DENSITY_BOUNDS = (0.5, 2.0)
 
 
@@ -67,7 +69,7 @@ class WcsphPairLoops(HalfPairLoops):
         pt.wall_normal[i] = nw
         if ti.static(self.prm.density_mode == "continuity"):
             # The wall's part of the density follows the wall distance (a moving cup
-            # included); the fluid pairs' part is integrated (``density_rate_pass``).
+            # included); the fluid pairs' part is integrated (``density_rate_row``).
             psi = 0.0
             if st == IN_CUP and d < self.prm.h:
                 psi = self.terms.wall_table(self.terms.wall_density_table, d)
@@ -79,20 +81,26 @@ class WcsphPairLoops(HalfPairLoops):
     @ti.func
     def pair_passes(self, s: ti.i32, dt: ti.f32):
         self.build_pair_lists()
-        if ti.static(self.prm.density_mode == "continuity"):
-            self.for_each_row(self.pressure_row, s, dt)
-        else:
+        if ti.static(not self.integrates_density):
             self.for_each_row(self.density_row, s, dt)
         self.for_each_row(self.force_row, s, dt)
-        self.for_each_row(self.velocity_row, s, dt)
-        if ti.static(self.prm.density_mode == "continuity"):
-            self.density_rate_pass(s, dt)
-        if ti.static(self.prm.xsph > 0 or self.prm.vorticity > 0):
+        if ti.static(self.integrates_density):
+            self.for_each_row(self.density_rate_row, s, dt)
+        if ti.static(self.smooths_velocity):
             self.xsph_and_commit(s, dt)
-        else:
+        elif ti.static(not self.integrates_density):
             self.for_each_row(self.commit_row, s, dt)
         if ti.static(self.prm.vorticity > 0):
             self.for_each_row(self.vorticity_row, s, dt)
+
+    @property
+    def integrates_density(self) -> bool:
+        return self.prm.density_mode == "continuity"
+
+    @property
+    def smooths_velocity(self) -> bool:
+        """XSPH or vorticity confinement: a pass over the new velocities before the commit."""
+        return self.prm.xsph > 0 or self.prm.vorticity > 0
 
     @ti.func
     def commit_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
@@ -129,18 +137,7 @@ class WcsphPairLoops(HalfPairLoops):
         pt.lam[i] = self.pressure_term(rho, st)
 
     @ti.func
-    def pressure_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
-        """q_i = p_i / (rho_0 rho~_i^2) from the integrated density into ``lam``, and each
-        pair's grad W~_ij at x^n for the force and density-rate passes."""
-        pt = self.particles
-        pi = pt.pos[i]
-        for p in range(self.pair_start[k], self.pair_start[k + 1]):
-            _, g, _ = self.terms.pair_terms(pi - pt.pos[self.pair_j[p]])
-            self.pair_grad[p] = g
-        pt.lam[i] = self.pressure_term(pt.density[i], pt.state[i])
-
-    @ti.func
-    def density_rate_pass(self, s: ti.i32, dt: ti.f32):
+    def density_rate_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
         """rho~_i += dt d rho~_i/dt, delta-SPH (Molteni & Colagrossi 2009, with the
         hydrostatic correction of Fourtakas et al. 2019):
         d rho~_i/dt = sum_j (v_i - v_j) . grad W~_ij
@@ -156,11 +153,6 @@ class WcsphPairLoops(HalfPairLoops):
         was given, so one at the free surface stays at rest density and the liquid below it
         keeps its hydrostatic head, where the kernel-deficient sum drops a kernel-deep layer
         to zero pressure (``docs/liquid.md``)."""
-        self.for_each_row(self.density_rate_row, s, dt)
-        self.for_each_row(self.density_update_row, s, dt)
-
-    @ti.func
-    def density_rate_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
         pt = self.particles
         diffusion = ti.static(2.0 * self.prm.density_diffusion * self.prm.h
                               * self.prm.sound_speed)
@@ -186,11 +178,7 @@ class WcsphPairLoops(HalfPairLoops):
             rate += flux + diff
             self.partial_rho[j] += flux - diff
         self.partial_rho[i] = 0.0
-        pt.density_rate[i] = rate
-
-    @ti.func
-    def density_update_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
-        pt = self.particles
+        # Row i's rate is complete and no later row reads particle i: update it in place.
         st = pt.state[i]
         if st == IN_CUP or st == SPILLED:
             # The explicit diffusion is stable while each particle's couplings sum under
@@ -198,23 +186,28 @@ class WcsphPairLoops(HalfPairLoops):
             # in a cup lying on its side) exceed that and the density grows without bound.
             # The bounds are far outside any liquid state (compression at rest: g d / c^2, a
             # few percent) and turn such a cluster into a strong repulsion instead.
-            pt.density[i] = ti.min(ti.max(pt.density[i] + dt * pt.density_rate[i],
-                                          ti.static(DENSITY_BOUNDS[0])),
+            pt.density[i] = ti.min(ti.max(ri + dt * rate, ti.static(DENSITY_BOUNDS[0])),
                                    ti.static(DENSITY_BOUNDS[1]))
+        if ti.static(not self.smooths_velocity):
+            self.commit_row(k, i, s, dt)
 
     @ti.func
     def force_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
         """a_i = -sum_j (q_i + q_j + Pi_ij) grad W~_ij - 2 q_i grad Psi~ + g, plus the laminar
         viscosity 2 nu sum_j (x_ij . grad W~_ij) / (|x_ij|^2 + eta^2) v_ij, then
-        v_i += dt a_i, x_i + dt v_i projected onto the boundary into ``predicted``."""
+        v_i += dt a_i, x_i + dt v_i projected onto the boundary into ``predicted``, and the
+        velocity bookkeeping (no later row reads particle i).  With "continuity" the pressure
+        terms come from the integrated densities and each pair's grad W~_ij at x^n is taken
+        here and cached for the density-rate pass."""
         pt = self.particles
         terms = self.terms
         visc = ti.static(self.prm.artificial_viscosity * self.prm.sound_speed * self.prm.h)
         eta2 = ti.static(0.01 * self.prm.h2)
         st = pt.state[i]
-        qi = pt.lam[i]
+        qi = self.pressure(i)
         vi = pt.vel[i]
         pi = pt.predicted[i]
+        xi = pt.pos[i]
         acc = self.partial_vec[i]
         for p in range(self.pair_start[k], self.pair_start[k + 1]):
             j = self.pair_j[p]
@@ -223,8 +216,13 @@ class WcsphPairLoops(HalfPairLoops):
             pij = 0.0
             if vr < 0.0:  # approaching: Monaghan's viscosity (1992), mu_ij < 0
                 pij = -visc * vr / (dx.dot(dx) + eta2)
-            g = self.pair_grad[p]
-            term = -(qi + pt.lam[j] + pij) * g
+            g = ti.Vector([0.0, 0.0, 0.0])
+            if ti.static(self.integrates_density):
+                _, g, _ = terms.pair_terms(xi - pt.pos[j])
+                self.pair_grad[p] = g
+            else:
+                g = self.pair_grad[p]
+            term = -(qi + self.pressure(j) + pij) * g
             if ti.static(self.prm.viscosity > 0):
                 # Morris et al. (1997) with rho_j ~ rho_0: m_j grad W_ij / rho_0 is g.
                 term += (ti.static(2.0 * self.prm.viscosity) * dx.dot(g)
@@ -239,8 +237,20 @@ class WcsphPairLoops(HalfPairLoops):
             acc[2] -= GRAVITY
             v = vi + dt * acc
             x = pt.pos[i] + dt * v
-            xn, d, nw = self.geometry.project(x, pt.pos[i], st,
-                                              i // self.prm.particles_per_env, s + 1)
+            xn, d, nw = self.geometry.project(x, xi, st, i // self.prm.particles_per_env,
+                                              s + 1)
             pt.wall_dist[i] = d
             pt.wall_normal[i] = nw
             pt.predicted[i] = xn
+        self.velocity_row(k, i, s, dt)
+
+    @ti.func
+    def pressure(self, i: ti.i32) -> ti.f32:
+        """q_i = p_i / (rho_0 rho~_i^2): from the integrated density ("continuity"), else as
+        the density pass left it in ``lam``."""
+        q = 0.0
+        if ti.static(self.integrates_density):
+            q = self.pressure_term(self.particles.density[i], self.particles.state[i])
+        else:
+            q = self.particles.lam[i]
+        return q

@@ -40,12 +40,10 @@ class ParticleFields:
         self.wall_normal = ti.Vector.field(3, ti.f32, N)  # inward cavity normal (world)
         self.omega = ti.Vector.field(3, ti.f32, N if prm.vorticity > 0 else 1)  # SPH curl, (15)
         # Integrated density (``density_mode="continuity"``): rho_i / rho_0 including the wall's
-        # part, that part Psi~(d_i) as last added (< 0: not yet, after a reset), and the
-        # substep's d(rho_i / rho_0)/dt from the fluid pairs.
+        # part, and that part Psi~(d_i) as last added (< 0: not yet, after a reset).
         n_rho = N if prm.density_mode == "continuity" else 1
         self.density = ti.field(ti.f32, n_rho)
         self.wall_psi = ti.field(ti.f32, n_rho)
-        self.density_rate = ti.field(ti.f32, n_rho)
         self.impulse = ti.Vector.field(3, ti.f32, N)  # impulse of the cup on each particle (N s)
         self.torque_impulse = ti.Vector.field(3, ti.f32, N)  # its moment about the cup origin
 

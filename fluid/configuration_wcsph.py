@@ -42,6 +42,9 @@ class WCSPHConfig(LiquidConfig):
     sound_speed: float = 5.0
     """c (m/s, > 0) of the equation of state p = rho_0 c^2 (rho / rho_0 - 1); the
     hydrostatic compression at depth d is g d / c^2 (2.7% at 7 cm for 5 m/s)."""
+    acoustic_courant: float = 0.4
+    """C of the acoustic CFL condition dt <= C h / c (h the kernel radius; in (0, 1]).
+    Symplectic Euler holds the settled liquid to about 0.6 and grows a jitter past it."""
     artificial_viscosity: float | None = None
     """Monaghan's alpha (>= 0): a numerical stabiliser adding about alpha c h / 10 of
     kinematic viscosity.  None: 0.02 with "continuity", 0.04 with "summation" (whose liquid
@@ -60,6 +63,7 @@ class WCSPHConfig(LiquidConfig):
         self._check_choice("pair_loops", WCSPH_PAIR_LOOPS,
                            ': WCSPH runs on the "half" pair loops (CPU) only')
         self._check_real("sound_speed", low=0.0, low_open=True, unit="m/s")
+        self._check_real("acoustic_courant", low=0.0, high=1.0, low_open=True)
         if self.artificial_viscosity is not None:
             self._check_real("artificial_viscosity", low=0.0, none_ok=True)
         self._check_choice("density_mode", DENSITY_MODES)
@@ -91,8 +95,9 @@ class WCSPHConfig(LiquidConfig):
 
     def substep_cap(self) -> float:
         """The longest substep (s): ``max_substep_dt``, the acoustic CFL condition
-        dt <= 0.4 h / c and the viscous one dt <= 0.125 (h / 2)^2 / nu (Morris et al. 1997,
-        smoothing length h / 2)."""
+        dt <= C h / c (``acoustic_courant`` C) and the viscous one dt <= 0.125 (h / 2)^2 / nu
+        (Morris et al. 1997, smoothing length h / 2)."""
         s, ratio, nu = self.particle_spacing, self.smoothing_ratio, self.viscosity
-        return min(float(self.max_substep_dt), 0.4 * ratio * s / self.sound_speed,
+        acoustic = self.acoustic_courant * ratio * s / self.sound_speed
+        return min(float(self.max_substep_dt), acoustic,
                    0.125 * (0.5 * ratio * s) ** 2 / nu if nu > 0 else math.inf)

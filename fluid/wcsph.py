@@ -22,8 +22,9 @@ rho / rho_0 (``layout_wcsph.py`` has the passes):
 
 Time-step rule: as PBF's (``fluid.pbf``: n substeps per step from the substep cap, the wall
 travel and the liquid CFL max|v| dt <= s / 2, capped at ``max_substeps``), with the substep
-cap also bounded by the acoustic CFL condition dt <= 0.4 h / c and the viscous one
-dt <= 0.125 (h / 2)^2 / nu (:meth:`WCSPHConfig.substep_cap`); no iterations.  At the defaults
+cap also bounded by the acoustic CFL condition dt <= C h / c (``acoustic_courant`` C, 0.4 by
+default) and the viscous one dt <= 0.125 (h / 2)^2 / nu (:meth:`WCSPHConfig.substep_cap`); no
+iterations.  At the defaults
 (s = 5 mm, h = 2.4 s, c = 5 m/s) that is 0.96 ms, about 3.5x PBF's substeps.  CPU only (the
 ``"half"`` pair loops).
 """

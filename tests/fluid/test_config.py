@@ -36,8 +36,10 @@ def test_scheme_defaults_are_the_configs_own() -> None:
     assert wcsph.effective_artificial_viscosity == 0.02
     assert WCSPHConfig(density_mode="summation").effective_artificial_viscosity == 0.04
     assert wcsph.effective_density_diffusion == 0.1
-    # WCSPH's substep is also capped by the acoustic CFL condition 0.4 h / c.
+    # WCSPH's substep is also capped by the acoustic CFL condition C h / c (C = 0.4) ...
     assert wcsph.substep_cap() == pytest.approx(0.4 * 2.4 * 0.005 / 5.0)
+    assert WCSPHConfig(acoustic_courant=0.6, sound_speed=3.0).substep_cap() == pytest.approx(
+        0.6 * 2.4 * 0.005 / 3.0)
     # ... and by the viscous one 0.125 (h / 2)^2 / nu, here the tighter one.
     assert WCSPHConfig(viscosity=1e-2).substep_cap() == pytest.approx(
         0.125 * (0.5 * 2.4 * 0.005) ** 2 / 1e-2)
@@ -75,6 +77,8 @@ def test_pbf_fields_are_checked() -> None:
 def test_wcsph_fields_are_checked() -> None:
     assert "(m/s)" in _one_line_error(WCSPHConfig, "sound_speed", 0.0)
     _one_line_error(WCSPHConfig, "artificial_viscosity", -0.01)
+    assert "> 0 and <= 1" in _one_line_error(WCSPHConfig, "acoustic_courant", 0.0)
+    _one_line_error(WCSPHConfig, "acoustic_courant", 1.2)
     assert "kinematic viscosity >= 0" in _one_line_error(WCSPHConfig, "viscosity", -1e-6)
     assert "('continuity', 'summation')" in _one_line_error(WCSPHConfig, "density_mode", "sum")
     assert '"half" pair loops' in _one_line_error(WCSPHConfig, "pair_loops", "full")

@@ -58,12 +58,9 @@ def window_tilts(sim: fluid.LiquidSolver, args: Args) -> list[tuple[float, float
         position += velocity * DT
         sim.step(np.array([[position, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]), DT)
         if t > args.ramp_seconds:
-            x = sim.positions()[0]
-            x = x[np.isfinite(x[:, 0])]
-            x[:, 0] -= position
             times.append(t - args.ramp_seconds)
-            tilts.append(math.degrees(math.atan(-validation.column_slope(x, args.radius,
-                                                                          sim.spacing))))
+            slope = validation.surface_slope(sim, args.radius, position)
+            tilts.append(math.degrees(math.atan(-slope)))
     times_a, tilts_a = np.array(times), np.array(tilts)
     out = []
     for w in range(args.windows):

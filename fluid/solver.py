@@ -452,6 +452,12 @@ class LiquidSolver:
         vel[st == INACTIVE] = np.nan
         return vel
 
+    def particle_volumes(self) -> NDArray[np.float64]:
+        """(num_envs, P) volumes m_i / rho_i (m^3) the particles stand for; inactive slots are
+        NaN.  An incompressible scheme's particle keeps its rest volume s^3."""
+        st = self.particle_states()
+        return np.where(st == INACTIVE, np.nan, self.spacing**3)
+
     def particle_states(self) -> NDArray[np.int32]:
         """(num_envs, P) ints: 0 inactive, 1 in cup, 2 spilled, 3 spilled and frozen."""
         return self.particles.state.to_numpy().reshape(self.num_envs, self.P)

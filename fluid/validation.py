@@ -226,17 +226,33 @@ def free_decay(sim: LiquidSolver, radius: float, amplitude: float = 0.005,
                  spilled_fraction=spilled)
 
 
-def column_slope(x_local: NDArray, radius: float, spacing: float) -> float:
+def column_slope(x_local: NDArray, radius: float, spacing: float,
+                 volumes: NDArray | None = None) -> float:
     """Slope dz/dx of the free surface from particle positions in the cup frame: the height
-    of each slab along x is its particle volume over its chord area."""
+    of each slab along x is its liquid volume over its area, with each particle's volume
+    m_i / rho_i (``volumes``, m^3; None: the rest volume s^3 each).  Counting particles
+    overstates a compressible liquid's slope by 1 + g H / c^2 (depth H, sound speed c): the
+    deeper column holds more mass per height."""
+    if volumes is None:
+        volumes = np.full(len(x_local), spacing**3)
     edges = np.arange(-radius + spacing, radius - spacing + 1e-9, spacing)
     centres, heights = [], []
     for lo, hi in zip(edges[:-1], edges[1:]):
         inside = (x_local[:, 0] >= lo) & (x_local[:, 0] < hi)
         c = 0.5 * (lo + hi)
         centres.append(c)
-        heights.append(inside.sum() * spacing**2 / (2.0 * math.sqrt(radius**2 - c**2)))
+        heights.append(volumes[inside].sum() / (spacing * 2.0 * math.sqrt(radius**2 - c**2)))
     return float(np.polyfit(centres, heights, 1)[0])
+
+
+def surface_slope(sim: LiquidSolver, radius: float, x_cup: float = 0.0) -> float:
+    """:func:`column_slope` of env 0's active particles in an upright cylinder of ``radius``
+    whose axis is at x = ``x_cup`` (world), with the solver's particle volumes."""
+    x, volumes = sim.positions()[0], sim.particle_volumes()[0]
+    active = np.isfinite(x[:, 0])
+    x = x[active]
+    x[:, 0] -= x_cup
+    return column_slope(x, radius, sim.spacing, volumes[active])
 
 
 def steady_tilt(sim: LiquidSolver, radius: float, acceleration: float = 2.0,
@@ -258,10 +274,7 @@ def steady_tilt(sim: LiquidSolver, radius: float, acceleration: float = 2.0,
         x_cup = position(t)
         sim.step(_pose(x_cup), dt)
         if t > 0.9:
-            x = sim.positions()[0]
-            x = x[np.isfinite(x[:, 0])]
-            x[:, 0] -= x_cup
-            slopes.append(column_slope(x, radius, sim.spacing))
+            slopes.append(surface_slope(sim, radius, x_cup))
             forces.append(float(sim.cup_wrench()[0, 0]))
     sim.load_state_dict(state)
     return math.degrees(math.atan(-float(np.mean(slopes)))), float(np.mean(forces))

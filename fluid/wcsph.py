@@ -133,6 +133,15 @@ class WCSPHFluid(LiquidSolver):
         if self.integrates_density:
             self._cup_velocity[:] = np.nan  # a held step: no acceleration across it
 
+    def particle_volumes(self) -> NDArray[np.float64]:
+        """m_i / rho_i = s^3 / rho~_i with the integrated density; the summed one falls short
+        within a kernel radius of the surface, so "summation" keeps the rest volume s^3."""
+        volumes = super().particle_volumes()
+        if self.integrates_density:
+            density = self.particles.density.to_numpy().astype(np.float64)
+            volumes = volumes / density.reshape(self.num_envs, self.P)
+        return volumes
+
     # ------------------------------------------------------------------ state
     def _extra_state(self) -> dict[str, NDArray]:
         if not self.integrates_density:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import fluid
+from fluid import validation
 from fluid._sph import poly6
 
 # Same constants as conftest.py (kept local: tests/ is not a package).
@@ -65,22 +66,6 @@ def test_hydrostatic_rest(cup_sim: fluid.PBFFluid) -> None:
     assert cup_sim.spilled_fraction()[0] == 0.0
 
 
-def _column_slope(x_local: np.ndarray) -> float:
-    """Slope dz/dx of the free surface from volume-based column heights in x slabs.
-
-    h(x) = (particles in slab) * s^3 / (slab width s * chord 2 sqrt(R^2 - x^2)): uses every
-    particle, so it is far less noisy than fitting the topmost particles."""
-    edges = np.arange(-RADIUS + SPACING, RADIUS - SPACING + 1e-9, SPACING)
-    cs, hs = [], []
-    for a, b in zip(edges[:-1], edges[1:]):
-        m = (x_local[:, 0] >= a) & (x_local[:, 0] < b)
-        c = 0.5 * (a + b)
-        chord = 2.0 * np.sqrt(RADIUS**2 - c**2)
-        cs.append(c)
-        hs.append(m.sum() * SPACING**2 / chord)
-    return float(np.polyfit(cs, hs, 1)[0])
-
-
 def test_free_surface_tilt_under_acceleration(cup_sim: fluid.PBFFluid, settled_state) -> None:
     cup_sim.load_state_dict(settled_state)
     a, t_ramp = 2.5, 0.3  # m/s^2; ramp the acceleration slower than the slosh period
@@ -96,9 +81,7 @@ def test_free_surface_tilt_under_acceleration(cup_sim: fluid.PBFFluid, settled_s
         pose = identity_pose(x=xc(t))
         cup_sim.step(pose, DT)
         if t > 0.9 - 0.3:  # average over ~1 slosh period once the acceleration is steady
-            x = _active(cup_sim.positions()[0])
-            x[:, 0] -= pose[0, 0]
-            slopes.append(_column_slope(x))
+            slopes.append(validation.surface_slope(cup_sim, RADIUS, pose[0, 0]))
             fx.append(cup_sim.cup_wrench()[0, 0])
     angle = np.degrees(np.arctan(-np.mean(slopes)))
     expected = np.degrees(np.arctan(a / 9.81))

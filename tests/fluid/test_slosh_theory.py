@@ -158,6 +158,48 @@ def test_integrated_density_starts_hydrostatic_and_resumes_exactly(wcsph) -> Non
         wcsph.step(pose, DT)
     np.testing.assert_array_equal(wcsph.positions(), reference[0])
     np.testing.assert_array_equal(wcsph.state_dict()["density"], reference[1])
+    # Each particle stands for m / rho: s^3 / rho~ of its integrated density.
+    volumes = wcsph.particle_volumes()[0]
+    np.testing.assert_allclose(volumes[:n0], SPACING**3 / reference[1][0, :n0], rtol=1e-6)
+    assert np.isnan(volumes[n0:]).all()
+
+
+def _compressed_column(radius: float, fill: float, slope: float, c: float):
+    """Equal-mass particles of a liquid at rho~ = 1 + g depth / c^2 under the surface
+    z = fill + slope x: uniform in the mass coordinate m(z) = int_0^z rho~ (a column of height
+    h holds m(h) = h + g h^2 / (2 c^2)), placed at the z of their m.  Returns the positions,
+    each particle's volume and their rest volume (m^3)."""
+    g = validation.GRAVITY
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-radius, radius, (400_000, 3))
+    height = fill + slope * x[:, 0]
+    column_mass = height + g * height**2 / (2 * c**2)
+    m = rng.uniform(0.0, column_mass.max(), len(x))
+    in_disc = np.hypot(x[:, 0], x[:, 1]) < radius
+    mass_volume = np.pi * radius**2 * column_mass[in_disc].mean()  # the liquid's rest volume
+    keep = in_disc & (m < column_mass)
+    x, height, m = x[keep], height[keep], m[keep]
+    z = m.copy()
+    for _ in range(20):  # Newton on m(z) = z + g (h z - z^2 / 2) / c^2
+        z -= (z + g * (height * z - z**2 / 2) / c**2 - m) / (1.0 + g * (height - z) / c**2)
+    x[:, 2] = z
+    rest_volume = mass_volume / len(x)
+    return x, rest_volume / (1.0 + g * (height - z) / c**2), rest_volume
+
+
+def test_surface_slope_counts_volume_not_particles() -> None:
+    """A compressible column under a tilted surface holds more particles per height where it
+    is deep: counting them overstates the slope by about 1 + g H / c^2, and weighting each by
+    its volume m / rho recovers the incompressible liquid's slope."""
+    radius, spacing, slope, fill = 0.035, 0.005, -0.2, 0.07
+    x, volumes, _ = _compressed_column(radius, fill, slope, c=1e6)  # incompressible
+    reference = validation.column_slope(x, radius, spacing, volumes)
+    x, volumes, rest_volume = _compressed_column(radius, fill, slope, c=2.0)
+    weighted = validation.column_slope(x, radius, spacing, volumes)
+    counted = validation.column_slope(x, radius, spacing, np.full(len(x), rest_volume))
+    assert abs(weighted / reference - 1) < 0.01, (weighted, reference)
+    bias = 1 + validation.GRAVITY * fill / 2.0**2
+    assert abs(counted / reference / bias - 1) < 0.03, (counted / reference, bias)
 
 
 @pytest.fixture(scope="module")

@@ -24,6 +24,8 @@ Psi~(d_i) is updated from the wall distance at each substep's start.
 """
 
 # No ``from __future__ import annotations``: Taichi reads kernel and function annotations.
+from typing import Any
+
 import numpy as np
 import taichi as ti
 from numpy.typing import NDArray
@@ -98,6 +100,12 @@ class WcsphPairLoops(HalfPairLoops):
         return self.prm.density_mode == "continuity"
 
     @property
+    def pair_positions(self) -> Any:
+        """The field the force pass takes the pairs' x^n from: with "summation" the one the
+        density pass took its gradients at (the substep's boundary projection of x)."""
+        return self.particles.pos if self.integrates_density else self.particles.predicted
+
+    @property
     def smooths_velocity(self) -> bool:
         """XSPH or vorticity confinement: a pass over the new velocities before the commit."""
         return self.prm.xsph > 0 or self.prm.vorticity > 0
@@ -148,35 +156,21 @@ class WcsphPairLoops(HalfPairLoops):
         sideways at 2 m/s^2 tilts the surface 2 deg past atan(a / g)). h is the kernel radius,
         twice the smoothing length of the delta-SPH papers, so their delta is twice ours.
 
-        The velocities are the new ones, v^(n+1): with v^n, density and velocity would form a
-        forward-Euler pair and every acoustic mode would grow. A particle keeps the density it
+        The diffusion depends on x^n and rho~^n only, so the force pass sums it
+        (``diffusion_term``) and this pass adds the divergence term.  The velocities are the
+        new ones, v^(n+1): with v^n, density and velocity would form a forward-Euler pair and
+        every acoustic mode would grow.  A particle keeps the density it
         was given, so one at the free surface stays at rest density and the liquid below it
         keeps its hydrostatic head, where the kernel-deficient sum drops a kernel-deep layer
         to zero pressure (``docs/liquid.md``)."""
         pt = self.particles
-        diffusion = ti.static(2.0 * self.prm.density_diffusion * self.prm.h
-                              * self.prm.sound_speed)
-        inv_c2 = ti.static(1.0 / self.prm.sound_speed ** 2)
-        eta2 = ti.static(0.01 * self.prm.h2)
-        pi = pt.pos[i]
         vi = pt.vel_raw[i]
-        ri = pt.density[i]
-        rate = self.partial_rho[i]
-        gradient = inv_c2 * self.specific_force[i // self.prm.particles_per_env]  # -grad rho~H
-        in_cup = pt.state[i] == IN_CUP
+        rate = self.partial_rho[i]  # the diffusion, summed by the force pass, and earlier rows
         for p in range(self.pair_start[k], self.pair_start[k + 1]):
             j = self.pair_j[p]
-            g = self.pair_grad[p]
-            dx = pi - pt.pos[j]
-            flux = (vi - pt.vel_raw[j]).dot(g)  # symmetric in i, j
-            # A pair that has left the cup (a pouring stream) is not at rest in it.
-            reference = 0.0
-            if in_cup or pt.state[j] == IN_CUP:
-                reference = gradient.dot(dx)
-            jump = pt.density[j] - ri - reference
-            diff = -diffusion * jump * dx.dot(g) / (dx.dot(dx) + eta2)  # antisymmetric
-            rate += flux + diff
-            self.partial_rho[j] += flux - diff
+            flux = (vi - pt.vel_raw[j]).dot(self.pair_grad[p])  # symmetric in i, j
+            rate += flux
+            self.partial_rho[j] += flux
         self.partial_rho[i] = 0.0
         # Row i's rate is complete and no later row reads particle i: update it in place.
         st = pt.state[i]
@@ -186,7 +180,8 @@ class WcsphPairLoops(HalfPairLoops):
             # in a cup lying on its side) exceed that and the density grows without bound.
             # The bounds are far outside any liquid state (compression at rest: g d / c^2, a
             # few percent) and turn such a cluster into a strong repulsion instead.
-            pt.density[i] = ti.min(ti.max(ri + dt * rate, ti.static(DENSITY_BOUNDS[0])),
+            rho = pt.density[i] + dt * rate
+            pt.density[i] = ti.min(ti.max(rho, ti.static(DENSITY_BOUNDS[0])),
                                    ti.static(DENSITY_BOUNDS[1]))
         if ti.static(not self.smooths_velocity):
             self.commit_row(k, i, s, dt)
@@ -203,23 +198,27 @@ class WcsphPairLoops(HalfPairLoops):
         terms = self.terms
         visc = ti.static(self.prm.artificial_viscosity * self.prm.sound_speed * self.prm.h)
         eta2 = ti.static(0.01 * self.prm.h2)
+        at = ti.static(self.pair_positions)
         st = pt.state[i]
         qi = self.pressure(i)
         vi = pt.vel[i]
-        pi = pt.predicted[i]
-        xi = pt.pos[i]
+        pi = at[i]
         acc = self.partial_vec[i]
+        diffusion = 0.0
         for p in range(self.pair_start[k], self.pair_start[k + 1]):
             j = self.pair_j[p]
-            dx = pi - pt.predicted[j]
+            dx = pi - at[j]
             vr = (vi - pt.vel[j]).dot(dx)
             pij = 0.0
             if vr < 0.0:  # approaching: Monaghan's viscosity (1992), mu_ij < 0
                 pij = -visc * vr / (dx.dot(dx) + eta2)
             g = ti.Vector([0.0, 0.0, 0.0])
             if ti.static(self.integrates_density):
-                _, g, _ = terms.pair_terms(xi - pt.pos[j])
+                _, g, _ = terms.pair_terms(dx)
                 self.pair_grad[p] = g
+                diff = self.diffusion_term(i, j, dx, g)  # antisymmetric
+                diffusion += diff
+                self.partial_rho[j] -= diff
             else:
                 g = self.pair_grad[p]
             term = -(qi + self.pressure(j) + pij) * g
@@ -229,6 +228,8 @@ class WcsphPairLoops(HalfPairLoops):
                          / (dx.dot(dx) + eta2)) * (vi - pt.vel[j])
             acc += term
             self.partial_vec[j] -= term
+        if ti.static(self.integrates_density):
+            self.partial_rho[i] += diffusion
         self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])
         if st == IN_CUP or st == SPILLED:
             if st == IN_CUP and pt.wall_dist[i] < self.prm.h:
@@ -237,7 +238,7 @@ class WcsphPairLoops(HalfPairLoops):
             acc[2] -= GRAVITY
             v = vi + dt * acc
             x = pt.pos[i] + dt * v
-            xn, d, nw = self.geometry.project(x, xi, st, i // self.prm.particles_per_env,
+            xn, d, nw = self.geometry.project(x, pt.pos[i], st, i // self.prm.particles_per_env,
                                               s + 1)
             pt.wall_dist[i] = d
             pt.wall_normal[i] = nw
@@ -254,3 +255,19 @@ class WcsphPairLoops(HalfPairLoops):
         else:
             q = self.particles.lam[i]
         return q
+
+    @ti.func
+    def diffusion_term(self, i: ti.i32, j: ti.i32, dx: ti.template(),
+                       g: ti.template()) -> ti.f32:
+        """Pair (i, j)'s delta-SPH density diffusion into rho~_i (``density_rate_row``):
+        -2 delta h c (rho~_j - rho~_i - (rho~H_j - rho~H_i)) x_ij . grad W~_ij / |x_ij|^2,
+        the hydrostatic reference where either particle is in the cup."""
+        pt = self.particles
+        reference = 0.0
+        # A pair that has left the cup (a pouring stream) is not at rest in it.
+        if pt.state[i] == IN_CUP or pt.state[j] == IN_CUP:
+            specific_force = self.specific_force[i // self.prm.particles_per_env]
+            reference = ti.static(1.0 / self.prm.sound_speed ** 2) * specific_force.dot(dx)
+        jump = pt.density[j] - pt.density[i] - reference
+        return (-ti.static(2.0 * self.prm.density_diffusion * self.prm.h * self.prm.sound_speed)
+                * jump * dx.dot(g) / (dx.dot(dx) + ti.static(0.01 * self.prm.h2)))

@@ -20,6 +20,7 @@ Every figure is printed beside its theory; nothing is timed.
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -27,7 +28,7 @@ import fluid
 from fluid import validation
 from fmb_tasks import cli
 
-DT = 0.005  # s, one step of the host (the env's physics step)
+DT = validation.HOST_DT  # s, the env's physics step
 # The columns of ``decay_columns``; benchmarks/reference_sph.py prints the same ones.
 DECAY_HEADER = f"{'f1 (Hz)':>8} {'theory':>7} {'error':>7} {'zeta':>6}"
 
@@ -44,6 +45,10 @@ class Args:
     settle_seconds: float = 0.5  # s at rest before the measurements
     tilt: bool = True  # also measure the steady-acceleration surface tilt
     swirl: bool = False  # also measure the sheared swirl's decay rate
+    dt: float = DT  # s, the host step the liquid is stepped with (its substeps follow)
+    tilt_fills: int = 1
+    """Fresh fills the tilt is averaged over, each settled a little longer: one reading of a
+    lightly damped liquid in a 2.5 cm cup spreads by about 1 deg (docs/liquid.md)."""
 
 
 class DecayFigures(Protocol):
@@ -74,18 +79,30 @@ def _settled(args: Args, options: dict[str, Any]) -> fluid.LiquidSolver:
                                       wall_thickness=0.003)
     sim = fluid.Liquid(cavity, num_envs=1, fill_height=args.fill,
                        particle_spacing=args.spacing, cavity_offset=0.004, **options)
-    validation.settle(sim, args.settle_seconds, DT)
+    validation.settle(sim, args.settle_seconds, args.dt)
     return sim
 
 
+def _mean_tilt(sim: fluid.LiquidSolver, args: Args) -> float:
+    """The steady-acceleration tilt (deg), the mean over ``tilt_fills`` fills."""
+    tilts = [tilt for tilt, _ in validation.steady_tilts(
+        sim, args.radius, args.acceleration, args.dt, args.tilt_fills, args.settle_seconds)]
+    mean = statistics.fmean(tilts)
+    if len(tilts) > 1:
+        print(f"  tilts {', '.join(f'{t:.2f}' for t in tilts)} deg: mean {mean:.2f}, "
+              f"std {statistics.stdev(tilts):.2f}", flush=True)
+    return mean
+
+
 def main(args: Args) -> None:
+    if args.tilt_fills < 1:
+        raise ValueError(f"--tilt-fills must be >= 1, got {args.tilt_fills}")
     variants = [(v, validation.solver_options(v)) for v in args.variants]
     rows = []
     for name, options in variants:
         sim = _settled(args, options)
-        decay = validation.free_decay(sim, args.radius, args.amplitude, args.decay_seconds, DT)
-        tilt = (validation.steady_tilt(sim, args.radius, args.acceleration, DT)[0]
-                if args.tilt else math.nan)
+        decay = validation.free_decay(sim, args.radius, args.amplitude, args.decay_seconds, args.dt)
+        tilt = _mean_tilt(sim, args) if args.tilt else math.nan
         swirl = math.nan
         if args.swirl:
             try:

@@ -29,7 +29,7 @@ from fluid import validation
 from fluid.particles import IN_CUP
 from fmb_tasks import cli
 
-DT = 0.005  # s, one host step (the env's physics step)
+DT = validation.HOST_DT  # s, the env's physics step
 MOVE_SECONDS = 0.1  # s, the half-cosine move that starts the ring-down
 REST_WINDOW = 0.25  # s, the end of the settle whose kinetic energy is the liquid's at rest
 

@@ -27,7 +27,7 @@ from fmb_tasks import cli
 from fmb_tasks.assets.cups import CUP_FAMILIES, build_cup_asset, sample_cup_params
 from fmb_tasks.envs.liquid import cavity_of
 
-DT = 0.005  # s, the env's physics step
+DT = validation.HOST_DT  # s, the env's physics step
 
 
 @dataclass

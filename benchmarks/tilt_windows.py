@@ -29,7 +29,7 @@ import fluid
 from fluid import validation
 from fmb_tasks import cli
 
-DT = 0.005  # s, one host step
+DT = validation.HOST_DT  # s, the env's physics step
 MAX_CUP_SPEED = 4.0  # m/s at the end of the last window (the defaults end at 4 m/s)
 
 

@@ -35,6 +35,9 @@ from .cavity import CupCavity
 from .solver import LiquidSolver
 
 GRAVITY = 9.81  # m/s^2
+# s, the step the checks give the liquid: its host's physics step (FMB-CupTransport-v1 steps
+# its liquid once per 100 Hz physics step), so they measure the substeps the env runs.
+HOST_DT = 0.01
 # Short names of ``fluid.Liquid`` arguments in ``solver_options``.
 OPTION_ALIASES = {"substep": "max_substep_dt", "xsph": "xsph_viscosity",
                   "iterations": "solver_iterations", "density": "density_mode",
@@ -98,7 +101,7 @@ def viscous_damping_ratio(radius: float, depth: float, viscosity: float) -> floa
 
 
 def swirl_decay(sim: LiquidSolver, radius: float, swirl: float = 2.0, seconds: float = 0.4,
-                dt: float = 0.005) -> float:
+                dt: float = HOST_DT) -> float:
     """Decay rate (1/s) of the swirl v_theta = ``swirl`` r cos(pi z / d) (z above the floor,
     d the liquid's depth) started in env 0's settled liquid (cup at the origin, upright): the
     slope of log A(t), A the velocities' projection on the mode, while A is over a tenth of
@@ -154,7 +157,7 @@ def _pose(x: float = 0.0) -> NDArray[np.float64]:
     return np.array([[x, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
 
 
-def settle(sim: LiquidSolver, seconds: float, dt: float = 0.005,
+def settle(sim: LiquidSolver, seconds: float, dt: float = HOST_DT,
            fill_height: float | None = None) -> None:
     """Refill env 0 (to ``fill_height``, default the solver's) with its cup upright at the
     origin and let the liquid come to rest for ``seconds``: the start of every check here."""
@@ -187,7 +190,7 @@ class Decay:
 
 
 def free_decay(sim: LiquidSolver, radius: float, amplitude: float = 0.005,
-               seconds: float = 2.0, dt: float = 0.005) -> Decay:
+               seconds: float = 2.0, dt: float = HOST_DT) -> Decay:
     """Ring-down of the first mode of env 0 (cup at the origin, upright, settled): the cup
     moves ``amplitude`` metres along x over 0.1 s (half cosine) and stops.  The solver's state
     is restored afterwards."""
@@ -256,7 +259,7 @@ def surface_slope(sim: LiquidSolver, radius: float, x_cup: float = 0.0) -> float
 
 
 def steady_tilt(sim: LiquidSolver, radius: float, acceleration: float = 2.0,
-                dt: float = 0.005) -> tuple[float, float]:
+                dt: float = HOST_DT) -> tuple[float, float]:
     """(surface tilt in degrees, mean x force of the liquid on the cup in N) of env 0 under a
     horizontal acceleration ramped in over 0.3 s, averaged over 0.9-1.5 s.  The solver's
     state is restored afterwards."""
@@ -278,6 +281,23 @@ def steady_tilt(sim: LiquidSolver, radius: float, acceleration: float = 2.0,
             forces.append(float(sim.cup_wrench()[0, 0]))
     sim.load_state_dict(state)
     return math.degrees(math.atan(-float(np.mean(slopes)))), float(np.mean(forces))
+
+
+def steady_tilts(sim: LiquidSolver, radius: float, acceleration: float = 2.0,
+                 dt: float = HOST_DT, fills: int = 4, settle_seconds: float = 0.5,
+                 fill_height: float | None = None) -> list[tuple[float, float]]:
+    """``steady_tilt``'s (tilt in deg, x force in N) on ``fills`` fills: env 0 as it stands
+    (settled), then refilled and settled ``settle_seconds`` plus 0.05 s more each time.  One
+    reading of a lightly damped liquid spreads by about a degree in a 2.5 cm cup (its first
+    mode still rings in the 0.6 s window), so a 1 deg check needs the mean of several."""
+    if fills < 1:
+        raise ValueError(f"fills must be >= 1, got {fills}")
+    tilts = []
+    for n in range(fills):
+        if n > 0:
+            settle(sim, settle_seconds + 0.05 * n, dt, fill_height=fill_height)
+        tilts.append(steady_tilt(sim, radius, acceleration, dt))
+    return tilts
 
 
 # ------------------------------------------------------------------ static tilt and spill
@@ -327,7 +347,7 @@ def spill_onset_deg(cavity: CupCavity, fill: float) -> float:
 
 
 def static_tilt_spill(sim: LiquidSolver, tilt_deg: float, ramp_seconds: float = 1.5,
-                      hold_seconds: float = 1.5, dt: float = 0.005) -> float:
+                      hold_seconds: float = 1.5, dt: float = HOST_DT) -> float:
     """Spilled fraction of env 0 after its cup (upright at the origin, settled) is tilted
     about y by ``tilt_deg`` along a smooth ramp and held there."""
     steps = int((ramp_seconds + hold_seconds) / dt)

@@ -58,6 +58,14 @@ def test_liquid_at_rest_stays_in_the_cup_and_its_mass_is_carried(liquid_env):
     assert carried == pytest.approx(sim.liquid_mass()[0], rel=0.1)
 
 
+def test_the_liquid_checks_step_as_the_env_does(liquid_env):
+    """``fluid.validation`` and the liquid benchmarks step with HOST_DT: the substeps they
+    measure are the env's only while that is its physics step."""
+    from fluid import validation
+
+    assert liquid_env.unwrapped.sim_freq * validation.HOST_DT == pytest.approx(1.0)
+
+
 def test_tipping_the_cup_spills_and_fails_the_episode(liquid_env):
     base = liquid_env.unwrapped
     liquid_env.reset(seed=0, options={"config_index": 1})

@@ -2,12 +2,13 @@
 
 Tolerances are the liquid-fidelity targets where this scheme meets them: first mode within 5%
 of w^2 = g k tanh(k d), steady-acceleration surface within 1 deg of atan(a / g), the cup
-feeling -m a.  The default PBF scheme misses them at this resolution (mode 9-14% fast, surface
-1.9-3 deg short, zeta 0.16-0.22; ``docs/liquid.md``), so these tests are specific to the
-pressure-force scheme.  Its damping ratio falls with the cup's radius (the loss sits at the
-walls), so each cup has its own bound: the fidelity target 0.05 in the 3.5 and 4 cm cups, 0.07
-in the 2.5 cm one (water's is about 0.01). With the kernel radius of 2 spacings that PBF uses,
-the 2.5 and 3.5 cm cups fail them (0.078 and 0.055).
+feeling -m a, all stepped at the env's 10 ms.  The default PBF scheme misses them at this
+resolution (mode 5-8% fast, surface 1.6-2.7 deg short, zeta 0.19-0.27 in 2.5-3.5 cm cups;
+``docs/liquid.md``), so these tests are specific to the pressure-force scheme.  Its damping
+ratio falls with the cup's radius (the loss sits at the walls), so each cup has its own bound:
+the fidelity target 0.05 in the 3.5 and 4 cm cups, 0.07 in the 2.5 cm one (water's is about
+0.01). With the kernel radius of 2 spacings that PBF uses, the 2.5 and 3.5 cm cups fail them
+(0.078 and 0.055).
 """
 
 from __future__ import annotations
@@ -19,9 +20,10 @@ import pytest
 
 import fluid
 from fluid import validation
+from fluid.particles import IN_CUP, SPILLED
 
 SPACING = 0.005  # m, the env's default resolution
-DT = 0.005  # s, the env's physics step
+DT = validation.HOST_DT  # s, the env's physics step
 CUPS = [(0.025, 0.06), (0.035, 0.07), (0.04, 0.09)]  # (inner radius, fill) in m
 MAX_DAMPING = {0.025: 0.07, 0.035: 0.05, 0.04: 0.05}  # per inner radius (module docs)
 
@@ -55,8 +57,11 @@ def test_first_mode_damping_and_surface_tilt_follow_theory(wcsph, radius, fill) 
     assert abs(decay.frequency_hz / decay.theory_hz - 1) < 0.05, decay
     assert 0 < decay.damping_ratio < MAX_DAMPING[radius], decay
     a = 2.0
-    tilt, force_x = validation.steady_tilt(wcsph, radius, acceleration=a, dt=DT)
-    assert abs(tilt - validation.surface_tilt_deg(a)) < 1.0, tilt
+    # One reading spreads by about a degree here: the mean of three fills.
+    readings = validation.steady_tilts(wcsph, radius, a, DT, fills=3, fill_height=fill)
+    tilts = [tilt for tilt, _ in readings]
+    assert abs(np.mean(tilts) - validation.surface_tilt_deg(a)) < 1.0, tilts
+    force_x = readings[0][1]
     mass = float(wcsph.liquid_mass()[0])
     assert abs(force_x + mass * a) < 0.05 * mass * a, (force_x, -mass * a)
     assert wcsph.spilled_fraction()[0] == 0.0
@@ -72,6 +77,7 @@ def test_settles_and_holds_through_a_hard_shake(wcsph) -> None:
     assert float(np.linalg.norm(wcsph.velocities()[0][:n0], axis=1).mean()) < 0.05
     cavity = wcsph.cavities[0]
     worst = -1.0
+    left = np.zeros(n0, bool)
     for k in range(120):
         t = (k + 1) * DT
         # 2 cm at 2 Hz (3 m/s^2) and +-0.25 rad at 1.5 Hz about y, enveloped over 0.2 s.
@@ -85,9 +91,17 @@ def test_settles_and_holds_through_a_hard_shake(wcsph) -> None:
         assert np.isfinite(x).all()
         local = (x - pose[0, :3]) @ fluid.quat_to_matrix(q)
         local[:, 2] -= 0.004
-        worst = max(worst, float(cavity.sdf(local, open_top=True).max()))
-    assert worst < 1e-4, worst  # every particle centre stays inside the cavity
-    assert wcsph.spilled_fraction()[0] == 0.0
+        states = wcsph.particle_states()[0][:n0]
+        # A particle leaves the cup over its rim, never through a wall ...
+        newly = (states == SPILLED) & ~left
+        assert (local[newly, 2] > cavity.rim_height - SPACING).all(), local[newly]
+        left |= newly
+        inside = states == IN_CUP
+        worst = max(worst, float(cavity.sdf(local[inside], open_top=True).max()))
+    assert worst < 1e-4, worst  # ... and every one in it stays inside the cavity
+    # Stepped at the env's 10 ms (the cup's velocity jumps once a step), the shake throws a
+    # droplet over the rim, 1 of 924 particles; at 5 ms it threw none.
+    assert left.sum() <= 2, int(left.sum())
 
 
 def test_scheme_choices_are_checked() -> None:

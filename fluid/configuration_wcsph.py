@@ -10,8 +10,9 @@ from .configuration import LiquidConfig
 
 DENSITY_MODES = ("continuity", "summation")
 # Monaghan's alpha per density mode: summation's surface layer needs more to settle.
-DEFAULT_ARTIFICIAL_VISCOSITY = {"continuity": 0.02, "summation": 0.04}
+DEFAULT_ARTIFICIAL_VISCOSITY = {"continuity": 0.01, "summation": 0.04}
 DEFAULT_DENSITY_DIFFUSION = 0.1  # delta of "continuity", times the kernel radius
+DENSITY_RESYNCS = ("cup_mean", "off")
 WCSPH_PAIR_LOOPS = ("auto", "half")
 
 
@@ -39,15 +40,17 @@ class WCSPHConfig(LiquidConfig):
     xsph_viscosity: float = 0.0
     pair_loops: str = "auto"
     """"auto" or "half": WCSPH runs on the half pair loops (CPU) only."""
-    sound_speed: float = 5.0
+    sound_speed: float = 3.1
     """c (m/s, > 0) of the equation of state p = rho_0 c^2 (rho / rho_0 - 1); the
-    hydrostatic compression at depth d is g d / c^2 (2.7% at 7 cm for 5 m/s)."""
-    acoustic_courant: float = 0.4
+    hydrostatic compression at depth d is g d / c^2 (7.1% at 7 cm for 3.1 m/s).  With
+    ``acoustic_courant`` 0.65 it sets 4 substeps per 10 ms step at the 5 mm spacing; the
+    first slosh mode stays within 1.5% of theory down to it (``docs/liquid.md``)."""
+    acoustic_courant: float = 0.65
     """C of the acoustic CFL condition dt <= C h / c (h the kernel radius; in (0, 1]).
-    Symplectic Euler holds the settled liquid to about 0.6 and grows a jitter past it."""
+    Symplectic Euler's limit lies between 0.65 and 0.73 (the floor's density grows first)."""
     artificial_viscosity: float | None = None
     """Monaghan's alpha (>= 0): a numerical stabiliser adding about alpha c h / 10 of
-    kinematic viscosity.  None: 0.02 with "continuity", 0.04 with "summation" (whose liquid
+    kinematic viscosity.  None: 0.01 with "continuity", 0.04 with "summation" (whose liquid
     does not settle below ~0.03)."""
     density_mode: str = "continuity"
     """"continuity": integrated from the velocity divergence with delta-SPH density diffusion,
@@ -57,6 +60,16 @@ class WCSPHConfig(LiquidConfig):
     """delta of the "continuity" density diffusion (>= 0; None: 0.1).  It multiplies the
     kernel radius h, twice the smoothing length that the delta-SPH papers multiply, so 0.1
     here is their 0.2.  Only with "continuity"."""
+    density_resync: str | None = None
+    """How the integrated density is kept on the particles' spacing ("continuity" only; None:
+    "cup_mean").  The rate pass takes the rise of the pairs' kernel sum to first order, and
+    under the particles' jitter that error has a sign: alone ("off") it lets the column
+    compact by several percent in seconds at rest.  "cup_mean": the force pass, which sums
+    the pairs' W~_ij anyway, measures each in-cup particle's actual rise against the
+    predicted one, and the cup's mean of that error is added to every in-cup particle at the
+    next substep.  The mean, not each particle's own error: resynced one by one, the
+    tilted surface stands about 2 deg short (``docs/liquid.md``).  Spilled particles take
+    their own error."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -74,6 +87,13 @@ class WCSPHConfig(LiquidConfig):
                     f"(leave it None), got {self.density_diffusion!r} with "
                     f"density_mode={self.density_mode!r}")
             self._check_real("density_diffusion", low=0.0, none_ok=True)
+        if self.density_resync is not None:
+            if self.density_mode != "continuity":
+                raise ValueError(
+                    'WCSPHConfig.density_resync is a setting of density_mode="continuity" '
+                    f"(leave it None), got {self.density_resync!r} with "
+                    f"density_mode={self.density_mode!r}")
+            self._check_choice("density_resync", DENSITY_RESYNCS)
 
     @property
     def effective_artificial_viscosity(self) -> float:
@@ -81,6 +101,13 @@ class WCSPHConfig(LiquidConfig):
         if self.artificial_viscosity is None:
             return DEFAULT_ARTIFICIAL_VISCOSITY[self.density_mode]
         return float(self.artificial_viscosity)
+
+    @property
+    def effective_density_resync(self) -> str:
+        """"cup_mean" with "continuity" when ``density_resync`` is None, else "off"."""
+        if self.density_resync is None:
+            return "cup_mean" if self.integrates_density else "off"
+        return str(self.density_resync)
 
     @property
     def effective_density_diffusion(self) -> float:

@@ -1,4 +1,5 @@
-"""``scheme="wcsph"``: weakly compressible SPH with symplectic Euler, on the half pair lists.
+"""``scheme="wcsph"``: weakly compressible SPH with symplectic Euler; its terms and the half pair
+lists' passes (the full lists' are in ``layout_wcsph_full.py``).
 
 PBF projects positions onto the density constraint; each projection is an inelastic collision
 at the particle scale, and a coarse liquid loses its slosh energy into that jitter
@@ -20,7 +21,10 @@ The density comes in two ways (``density_mode``).  "summation": rho~_i = sum_j W
 evaluated in the density pass.  "continuity" (the default): rho~_i is a state variable; the
 force pass reads q from it and caches each pair's grad W~_ij at x^n, and the rate pass then
 integrates delta-SPH's continuity equation with the new velocities, while the wall's part
-Psi~(d_i) is updated from the wall distance at each substep's start.
+Psi~(d_i) is updated from the wall distance at each substep's start.  With ``density_resync``
+"cup_mean" the force pass also sums the pairs' W~_ij at x^n, so the rise of that sum since the
+last force pass is known: its error against the rate pass's first-order rise, averaged over
+each cup's particles, is added to their densities at the next substep's start.
 """
 
 # No ``from __future__ import annotations``: Taichi reads kernel and function annotations.
@@ -39,20 +43,35 @@ DENSITY_BOUNDS = (0.5, 2.0)
 
 
 @ti.data_oriented
-class WcsphPairLoops(HalfPairLoops):
-    """WCSPH on the half layout's pair lists and partial sums (CPU, one serial launch)."""
+class WcsphTerms:
+    """WCSPH's per-particle terms and fields, shared by both pair layouts (a mixin before
+    ``HalfPairLoops`` or ``FullPairLoops``)."""
 
     def allocate(self) -> None:
         super().allocate()
         # a_cup - g per env (m/s^2, world): the pressure gradient per unit density of liquid
         # moving with its cup, the reference the density diffusion leaves alone.
         self.specific_force = ti.Vector.field(3, ti.f32, self.prm.num_envs)
+        # "cup_mean" resync: each particle's pairs' kernel sum sum_j W~_ij at the last force
+        # pass (-1: not yet taken), the rise the rate pass predicted for it since, and the
+        # diffusion's rate (from the force pass to the rate pass); per env the error summed
+        # over its in-cup particles, their count, and the mean error the coming substep adds.
+        n = self.prm.num_particles if self.resyncs_density else 1
+        self.pair_sum = ti.field(ti.f32, n)
+        self.predicted_rise = ti.field(ti.f32, n)
+        self.diffusion_rate = ti.field(ti.f32, self.prm.num_particles
+                                       if self.integrates_density else 1)
+        self.resync_error = ti.field(ti.f32, self.prm.num_envs)
+        self.resync_count = ti.field(ti.i32, self.prm.num_envs)
+        self.resync_shift = ti.field(ti.f32, self.prm.num_envs)
+
 
     def set_cup_acceleration(self, acceleration: NDArray[np.float64]) -> None:
         """The cups' accelerations (num_envs, 3) in m/s^2 over the coming step."""
         force = np.asarray(acceleration, np.float32).reshape(self.prm.num_envs, 3).copy()
         force[:, 2] += GRAVITY
         self.specific_force.from_numpy(force)
+
 
     @ti.func
     def predicted_position(self, i: ti.i32, st: ti.i32, e: ti.i32, s: ti.i32, dt: ti.f32):
@@ -78,7 +97,105 @@ class WcsphPairLoops(HalfPairLoops):
             if pt.wall_psi[i] >= 0.0:
                 pt.density[i] += psi - pt.wall_psi[i]
             pt.wall_psi[i] = psi
+            if ti.static(self.resyncs_density):
+                if st == IN_CUP:
+                    pt.density[i] += self.resync_shift[e]
         return p
+
+
+    @ti.func
+    def take_resync_shift(self):
+        """Each cup's mean resync error over the last force pass becomes the shift that this
+        substep's prediction adds to its in-cup particles' densities."""
+        ti.loop_config(serialize=True)
+        for e in range(self.prm.num_envs):
+            shift = 0.0
+            if self.resync_count[e] > 0:
+                shift = self.resync_error[e] / ti.cast(self.resync_count[e], ti.f32)
+            self.resync_shift[e] = shift
+            self.resync_error[e] = 0.0
+            self.resync_count[e] = 0
+
+
+    @property
+    def integrates_density(self) -> bool:
+        return self.prm.density_mode == "continuity"
+
+
+    @property
+    def resyncs_density(self) -> bool:
+        return self.integrates_density and self.prm.density_resync == "cup_mean"
+
+
+    @property
+    def pair_positions(self) -> Any:
+        """The field the force pass takes the pairs' x^n from: with "summation" the one the
+        density pass took its gradients at (the substep's boundary projection of x)."""
+        return self.particles.pos if self.integrates_density else self.particles.predicted
+
+
+    @property
+    def smooths_velocity(self) -> bool:
+        """XSPH or vorticity confinement: a pass over the new velocities before the commit."""
+        return self.prm.xsph > 0 or self.prm.vorticity > 0
+
+
+    @ti.func
+    def pressure_term(self, rho: ti.f32, st: ti.i32) -> ti.f32:
+        """q = p / (rho_0 rho~^2) = c^2 max(rho~ - 1, 0) / rho~^2 of a moving particle, else 0."""
+        q = 0.0
+        if st == IN_CUP or st == SPILLED:
+            q = ti.static(self.prm.sound_speed ** 2) * ti.max(rho - 1.0, 0.0) / (rho * rho)
+        return q
+
+
+    @ti.func
+    def pressure(self, i: ti.i32) -> ti.f32:
+        """q_i = p_i / (rho_0 rho~_i^2): from the integrated density ("continuity"), else as
+        the density pass left it in ``lam``."""
+        q = 0.0
+        if ti.static(self.integrates_density):
+            q = self.pressure_term(self.particles.density[i], self.particles.state[i])
+        else:
+            q = self.particles.lam[i]
+        return q
+
+
+    @ti.func
+    def diffusion_term(self, i: ti.i32, j: ti.i32, dx: ti.template(),
+                       g: ti.template()) -> ti.f32:
+        """Pair (i, j)'s delta-SPH density diffusion into rho~_i (``density_rate_row``):
+        -2 delta h c (rho~_j - rho~_i - (rho~H_j - rho~H_i)) x_ij . grad W~_ij / |x_ij|^2,
+        the hydrostatic reference where either particle is in the cup."""
+        pt = self.particles
+        reference = 0.0
+        # A pair that has left the cup (a pouring stream) is not at rest in it.
+        if pt.state[i] == IN_CUP or pt.state[j] == IN_CUP:
+            specific_force = self.specific_force[i // self.prm.particles_per_env]
+            reference = ti.static(1.0 / self.prm.sound_speed ** 2) * specific_force.dot(dx)
+        jump = pt.density[j] - pt.density[i] - reference
+        return (-ti.static(2.0 * self.prm.density_diffusion * self.prm.h * self.prm.sound_speed)
+                * jump * dx.dot(g) / (dx.dot(dx) + ti.static(0.01 * self.prm.h2)))
+
+
+
+@ti.data_oriented
+class WcsphHalfLoops(WcsphTerms, HalfPairLoops):
+    """WCSPH on the half layout's pair lists and partial sums (CPU, one serial launch)."""
+
+    def allocate(self) -> None:
+        super().allocate()
+        # the pairs' kernel sum scattered to later rows ("cup_mean" resync)
+        self.partial_sum = ti.field(ti.f32, self.prm.num_particles if self.resyncs_density
+                                    else 1)
+
+    @ti.func
+    def substep_body(self, s: ti.i32, dt: ti.f32):
+        if ti.static(self.resyncs_density):
+            self.take_resync_shift()
+        inv_c = self.grid.inverse_cell_size()
+        self.predict_and_find_neighbours(s, dt, inv_c)
+        self.pair_passes(s, dt)
 
     @ti.func
     def pair_passes(self, s: ti.i32, dt: ti.f32):
@@ -95,35 +212,12 @@ class WcsphPairLoops(HalfPairLoops):
         if ti.static(self.prm.vorticity > 0):
             self.for_each_row(self.vorticity_row, s, dt)
 
-    @property
-    def integrates_density(self) -> bool:
-        return self.prm.density_mode == "continuity"
-
-    @property
-    def pair_positions(self) -> Any:
-        """The field the force pass takes the pairs' x^n from: with "summation" the one the
-        density pass took its gradients at (the substep's boundary projection of x)."""
-        return self.particles.pos if self.integrates_density else self.particles.predicted
-
-    @property
-    def smooths_velocity(self) -> bool:
-        """XSPH or vorticity confinement: a pass over the new velocities before the commit."""
-        return self.prm.xsph > 0 or self.prm.vorticity > 0
-
     @ti.func
     def commit_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
         """x_i = x*_i, v_i = the updated velocity, without a pair loop (no XSPH)."""
         pt = self.particles
         zero = ti.Vector([0.0, 0.0, 0.0])
         self.terms.commit_velocity(i, pt.state[i], pt.vel_raw[i], zero, zero, pt.predicted[i])
-
-    @ti.func
-    def pressure_term(self, rho: ti.f32, st: ti.i32) -> ti.f32:
-        """q = p / (rho_0 rho~^2) = c^2 max(rho~ - 1, 0) / rho~^2 of a moving particle, else 0."""
-        q = 0.0
-        if st == IN_CUP or st == SPILLED:
-            q = ti.static(self.prm.sound_speed ** 2) * ti.max(rho - 1.0, 0.0) / (rho * rho)
-        return q
 
     @ti.func
     def density_row(self, k: ti.i32, i: ti.i32, s: ti.i32, dt: ti.f32):
@@ -165,13 +259,17 @@ class WcsphPairLoops(HalfPairLoops):
         to zero pressure (``docs/liquid.md``)."""
         pt = self.particles
         vi = pt.vel_raw[i]
-        rate = self.partial_rho[i]  # the diffusion, summed by the force pass, and earlier rows
+        # The earlier rows' fluxes, and without the resync the force pass's diffusion too.
+        rate = self.partial_rho[i]
         for p in range(self.pair_start[k], self.pair_start[k + 1]):
             j = self.pair_j[p]
             flux = (vi - pt.vel_raw[j]).dot(self.pair_grad[p])  # symmetric in i, j
             rate += flux
             self.partial_rho[j] += flux
         self.partial_rho[i] = 0.0
+        if ti.static(self.resyncs_density):
+            self.predicted_rise[i] = dt * rate
+            rate += self.diffusion_rate[i]
         # Row i's rate is complete and no later row reads particle i: update it in place.
         st = pt.state[i]
         if st == IN_CUP or st == SPILLED:
@@ -205,6 +303,7 @@ class WcsphPairLoops(HalfPairLoops):
         pi = at[i]
         acc = self.partial_vec[i]
         diffusion = 0.0
+        kernel_sum = 0.0
         for p in range(self.pair_start[k], self.pair_start[k + 1]):
             j = self.pair_j[p]
             dx = pi - at[j]
@@ -214,8 +313,11 @@ class WcsphPairLoops(HalfPairLoops):
                 pij = -visc * vr / (dx.dot(dx) + eta2)
             g = ti.Vector([0.0, 0.0, 0.0])
             if ti.static(self.integrates_density):
-                _, g, _ = terms.pair_terms(dx)
+                w, g, _ = terms.pair_terms(dx)
                 self.pair_grad[p] = g
+                if ti.static(self.resyncs_density):
+                    kernel_sum += w
+                    self.partial_sum[j] += w
                 diff = self.diffusion_term(i, j, dx, g)  # antisymmetric
                 diffusion += diff
                 self.partial_rho[j] -= diff
@@ -228,7 +330,11 @@ class WcsphPairLoops(HalfPairLoops):
                          / (dx.dot(dx) + eta2)) * (vi - pt.vel[j])
             acc += term
             self.partial_vec[j] -= term
-        if ti.static(self.integrates_density):
+        if ti.static(self.resyncs_density):
+            self.diffusion_rate[i] = self.partial_rho[i] + diffusion
+            self.partial_rho[i] = 0.0
+            self.resync_row(i, st, kernel_sum + self.partial_sum[i])
+        elif ti.static(self.integrates_density):
             self.partial_rho[i] += diffusion
         self.partial_vec[i] = ti.Vector([0.0, 0.0, 0.0])
         if st == IN_CUP or st == SPILLED:
@@ -246,28 +352,23 @@ class WcsphPairLoops(HalfPairLoops):
         self.velocity_row(k, i, s, dt)
 
     @ti.func
-    def pressure(self, i: ti.i32) -> ti.f32:
-        """q_i = p_i / (rho_0 rho~_i^2): from the integrated density ("continuity"), else as
-        the density pass left it in ``lam``."""
-        q = 0.0
-        if ti.static(self.integrates_density):
-            q = self.pressure_term(self.particles.density[i], self.particles.state[i])
-        else:
-            q = self.particles.lam[i]
-        return q
-
-    @ti.func
-    def diffusion_term(self, i: ti.i32, j: ti.i32, dx: ti.template(),
-                       g: ti.template()) -> ti.f32:
-        """Pair (i, j)'s delta-SPH density diffusion into rho~_i (``density_rate_row``):
-        -2 delta h c (rho~_j - rho~_i - (rho~H_j - rho~H_i)) x_ij . grad W~_ij / |x_ij|^2,
-        the hydrostatic reference where either particle is in the cup."""
-        pt = self.particles
-        reference = 0.0
-        # A pair that has left the cup (a pouring stream) is not at rest in it.
-        if pt.state[i] == IN_CUP or pt.state[j] == IN_CUP:
-            specific_force = self.specific_force[i // self.prm.particles_per_env]
-            reference = ti.static(1.0 / self.prm.sound_speed ** 2) * specific_force.dot(dx)
-        jump = pt.density[j] - pt.density[i] - reference
-        return (-ti.static(2.0 * self.prm.density_diffusion * self.prm.h * self.prm.sound_speed)
-                * jump * dx.dot(g) / (dx.dot(dx) + ti.static(0.01 * self.prm.h2)))
+    def resync_row(self, i: ti.i32, st: ti.i32, kernel_sum: ti.f32):
+        """Row i's resync error, once its pairs' kernel sum is complete: the actual rise of
+        the sum since the last force pass less the rate pass's first-order rise,
+        (sum_j W~_ij)^n - (sum_j W~_ij)^(n-1) - dt sum_j v_ij . grad W~_ij(x^(n-1)).  An in-cup
+        particle adds it to its cup's sum (``take_resync_shift``); a spilled one, no longer in
+        a cup, takes its own."""
+        previous = self.pair_sum[i]
+        if previous >= 0.0:
+            error = kernel_sum - previous - self.predicted_rise[i]
+            if st == IN_CUP:
+                e = i // self.prm.particles_per_env
+                self.resync_error[e] += error
+                self.resync_count[e] += 1
+            elif st == SPILLED:
+                rho = self.particles.density[i] + error
+                self.particles.density[i] = ti.min(ti.max(rho, ti.static(DENSITY_BOUNDS[0])),
+                                                   ti.static(DENSITY_BOUNDS[1]))
+        self.pair_sum[i] = kernel_sum
+        self.predicted_rise[i] = 0.0
+        self.partial_sum[i] = 0.0

@@ -36,6 +36,7 @@ class _SchemeTerms:
     viscosity: float = 0.0
     density_mode: str = "summation"  # PBF projects onto the summed density
     density_diffusion: float = 0.0
+    density_resync: str = "off"
 
 
 def _scheme_terms(config: LiquidConfig) -> _SchemeTerms:
@@ -49,7 +50,8 @@ def _scheme_terms(config: LiquidConfig) -> _SchemeTerms:
         return _SchemeTerms(sound_speed=float(config.sound_speed),
                             artificial_viscosity=config.effective_artificial_viscosity,
                             viscosity=float(config.viscosity), density_mode=config.density_mode,
-                            density_diffusion=config.effective_density_diffusion)
+                            density_diffusion=config.effective_density_diffusion,
+                            density_resync=config.effective_density_resync)
     raise ValueError(f"config must be a PBFConfig or a WCSPHConfig, got {type(config).__name__}")
 
 
@@ -69,6 +71,7 @@ class SolverParams:
     viscosity: float  # kinematic viscosity nu (m^2/s) of the laminar term ("wcsph"; 0: off)
     density_mode: str  # "summation" or "continuity" (integrated, delta-SPH; "wcsph" only)
     density_diffusion: float  # delta of the delta-SPH density diffusion ("continuity")
+    density_resync: str  # "cup_mean" or "off" ("continuity", ``WCSPHConfig.density_resync``)
     pair_loops: str  # "half" or "full" (see layout_half.py / layout_full.py)
     is_cpu: bool
     serial_small_loops: bool  # per-env loops run serially (CPU, few envs: no pool dispatch)
@@ -150,6 +153,7 @@ class SolverParams:
             viscosity=scheme.viscosity,
             density_mode=scheme.density_mode,
             density_diffusion=scheme.density_diffusion,
+            density_resync=scheme.density_resync,
             pair_loops=pair_loops,
             is_cpu=is_cpu,
             serial_small_loops=is_cpu and num_envs <= 8,
@@ -162,10 +166,9 @@ class SolverParams:
             c_poly6=c_poly6,
             c_spiky=45.0 / (math.pi * h**6) / s0,
             relaxation_eps=scheme.relaxation * g0,
-            # s_corr = -k (W(r)/W(dq))^n / G0: 1/G0 is the |lambda| that a unit density error
-            # produces in the rest lattice, so k is a fraction of that (scale free).  In raw SI
-            # units the paper's k = 0.1 would be ~1e-6 of lambda at h = 1e-2 m (no effect) or,
-            # in the rho_0 form, scale with h^-6 (explodes).
+            # s_corr = -k (W(r)/W(dq))^n / G0: 1/G0 is the |lambda| of a unit density error in
+            # the rest lattice, so k is scale free (in raw SI units the paper's k = 0.1 has no
+            # effect at h = 1 cm, or in the rho_0 form scales with h^-6).
             scorr_coef=-scheme.scorr_k / g0,
             start_gradients=scheme.start_gradients,
             smooth_lambda=scheme.smooth_lambda,

@@ -16,16 +16,19 @@ rho / rho_0 (``layout_wcsph.py`` has the passes):
   (default) d rho~_i/dt = sum_j v_ij . grad W~_ij plus the delta-SPH diffusion of Molteni &
   Colagrossi 2009 with Fourtakas et al.'s (2019) hydrostatic correction, delta h c sum_j
   2 (rho~_j - rho~_i - (rho~H_j - rho~H_i)) x_ji . grad W~_ij / |x_ij|^2
-  (``density_diffusion`` delta; h is the kernel radius, so this delta is half the papers');
+  (``density_diffusion`` delta; h is the kernel radius, so this delta is half the papers'),
+  and with ``density_resync`` "cup_mean" (the default) the first-order error of the pairs'
+  part, e_i = (sum_j W~_ij)^n - (sum_j W~_ij)^(n-1) - dt sum_j v_ij . grad W~_ij(x^(n-1)),
+  averaged over each cup's particles and added to all of them one substep later;
 * integration: symplectic Euler, v += dt a(x, v), x += dt v, then the boundary projection as
   a safety net and XSPH (off by default).
 
 Time-step rule: as PBF's (``fluid.pbf``: n substeps per step from the substep cap, the wall
 travel and the liquid CFL max|v| dt <= s / 2, capped at ``max_substeps``), with the substep
-cap also bounded by the acoustic CFL condition dt <= C h / c (``acoustic_courant`` C, 0.4 by
+cap also bounded by the acoustic CFL condition dt <= C h / c (``acoustic_courant`` C, 0.65 by
 default) and the viscous one dt <= 0.125 (h / 2)^2 / nu (:meth:`WCSPHConfig.substep_cap`); no
-iterations.  At the defaults
-(s = 5 mm, h = 2.4 s, c = 5 m/s) that is 0.96 ms, about 3.5x PBF's substeps.  CPU only (the
+iterations.  At the defaults (s = 5 mm, h = 2.4 s, c = 3.1 m/s) that is 2.5 ms, 4 substeps per
+10 ms step, about 1.3x PBF's substeps in a carried cup.  CPU only (the
 ``"half"`` pair loops).
 """
 
@@ -37,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .configuration_wcsph import WCSPHConfig
-from .layout_wcsph import WcsphPairLoops
+from .layout_wcsph import WcsphHalfLoops
 from .params import GRAVITY
 from .solver import LiquidSolver, ResetExtra
 from .substep import SubstepLoops
@@ -59,10 +62,10 @@ class WCSPHFluid(LiquidSolver):
     scheme: ClassVar[str] = "wcsph"
     config_class: ClassVar[type[WCSPHConfig]] = WCSPHConfig
     config: WCSPHConfig
-    loops: WcsphPairLoops
+    loops: WcsphHalfLoops
 
     def _layout(self) -> type[SubstepLoops]:
-        return WcsphPairLoops
+        return WcsphHalfLoops
 
     def _resolve_pair_loops(self, pair_loops: str) -> str:
         pair_loops = super()._resolve_pair_loops(pair_loops)
@@ -115,6 +118,19 @@ class WCSPHFluid(LiquidSolver):
             # first substep is only recorded, so later changes of it are tracked.
             wall_psi[e * P: (e + 1) * P] = -1.0
         pt.wall_psi.from_numpy(wall_psi)
+        if self.loops.resyncs_density:
+            # Likewise the pairs' kernel sum: the first force pass only records it.
+            lp = self.loops
+            pair_sum, rise = lp.pair_sum.to_numpy(), lp.predicted_rise.to_numpy()
+            error, count = lp.resync_error.to_numpy(), lp.resync_count.to_numpy()
+            for e in envs:
+                pair_sum[e * P: (e + 1) * P] = -1.0
+                rise[e * P: (e + 1) * P] = 0.0
+                error[e], count[e] = 0.0, 0
+            lp.pair_sum.from_numpy(pair_sum)
+            lp.predicted_rise.from_numpy(rise)
+            lp.resync_error.from_numpy(error)
+            lp.resync_count.from_numpy(count)
 
     # ------------------------------------------------------------------ step
     def _before_substeps(self, poses: NDArray[np.float64], dt: float) -> None:
@@ -147,15 +163,26 @@ class WCSPHFluid(LiquidSolver):
         if not self.integrates_density:
             return {}
         E, P, pt = self.num_envs, self.P, self.particles
-        return {"density": pt.density.to_numpy().reshape(E, P),
-                "wall_psi": pt.wall_psi.to_numpy().reshape(E, P),
-                "cup_velocity": self._cup_velocity.astype(np.float32)}
+        state = {"density": pt.density.to_numpy().reshape(E, P),
+                 "wall_psi": pt.wall_psi.to_numpy().reshape(E, P),
+                 "cup_velocity": self._cup_velocity.astype(np.float32)}
+        if self.loops.resyncs_density:
+            lp = self.loops
+            state |= {"pair_sum": lp.pair_sum.to_numpy().reshape(E, P),
+                      "predicted_rise": lp.predicted_rise.to_numpy().reshape(E, P),
+                      "resync_error": lp.resync_error.to_numpy(),
+                      "resync_count": lp.resync_count.to_numpy()}
+        return state
 
     def _extra_state_shapes(self) -> dict[str, tuple[int, ...]]:
         if not self.integrates_density:
             return {}
         E, P = self.num_envs, self.P
-        return {"density": (E, P), "wall_psi": (E, P), "cup_velocity": (E, 3)}
+        shapes = {"density": (E, P), "wall_psi": (E, P), "cup_velocity": (E, 3)}
+        if self.loops.resyncs_density:
+            shapes |= {"pair_sum": (E, P), "predicted_rise": (E, P), "resync_error": (E,),
+                       "resync_count": (E,)}
+        return shapes
 
     def _load_extra_state(self, arrs: dict[str, NDArray]) -> None:
         if not self.integrates_density:
@@ -163,4 +190,10 @@ class WCSPHFluid(LiquidSolver):
         pt = self.particles
         pt.density.from_numpy(arrs["density"].astype(np.float32).reshape(-1))
         pt.wall_psi.from_numpy(arrs["wall_psi"].astype(np.float32).reshape(-1))
+        if self.loops.resyncs_density:
+            lp = self.loops
+            lp.pair_sum.from_numpy(arrs["pair_sum"].astype(np.float32).reshape(-1))
+            lp.predicted_rise.from_numpy(arrs["predicted_rise"].astype(np.float32).reshape(-1))
+            lp.resync_error.from_numpy(arrs["resync_error"].astype(np.float32))
+            lp.resync_count.from_numpy(arrs["resync_count"].astype(np.int32))
         self._cup_velocity = arrs["cup_velocity"].astype(np.float64)

@@ -33,11 +33,15 @@ def test_scheme_defaults_are_the_configs_own() -> None:
     assert (wcsph.smoothing_ratio, wcsph.xsph_viscosity, wcsph.density_mode) == (
         2.4, 0.0, "continuity")
     # alpha and delta follow the density mode unless given.
-    assert wcsph.effective_artificial_viscosity == 0.02
+    assert wcsph.effective_artificial_viscosity == 0.01
     assert WCSPHConfig(density_mode="summation").effective_artificial_viscosity == 0.04
     assert wcsph.effective_density_diffusion == 0.1
-    # WCSPH's substep is also capped by the acoustic CFL condition C h / c (C = 0.4) ...
-    assert wcsph.substep_cap() == pytest.approx(0.4 * 2.4 * 0.005 / 5.0)
+    assert wcsph.effective_density_resync == "cup_mean"
+    assert WCSPHConfig(density_mode="summation").effective_density_resync == "off"
+    # WCSPH's substep is also capped by the acoustic CFL condition C h / c (C = 0.65), 4
+    # substeps per 10 ms step at the defaults ...
+    assert wcsph.substep_cap() == pytest.approx(0.65 * 2.4 * 0.005 / 3.1)
+    assert math.ceil(0.01 / wcsph.substep_cap()) == 4
     assert WCSPHConfig(acoustic_courant=0.6, sound_speed=3.0).substep_cap() == pytest.approx(
         0.6 * 2.4 * 0.005 / 3.0)
     # ... and by the viscous one 0.125 (h / 2)^2 / nu, here the tighter one.
@@ -82,6 +86,9 @@ def test_wcsph_fields_are_checked() -> None:
     assert "kinematic viscosity >= 0" in _one_line_error(WCSPHConfig, "viscosity", -1e-6)
     assert "('continuity', 'summation')" in _one_line_error(WCSPHConfig, "density_mode", "sum")
     assert '"half" pair loops' in _one_line_error(WCSPHConfig, "pair_loops", "full")
+    assert "('cup_mean', 'off')" in _one_line_error(WCSPHConfig, "density_resync", "each")
+    assert "setting of" in _one_line_error(WCSPHConfig, "density_resync", "off",
+                                           density_mode="summation")
     _one_line_error(WCSPHConfig, "density_diffusion", -0.1)
     assert "setting of" in _one_line_error(WCSPHConfig, "density_diffusion", 0.2,
                                            density_mode="summation")

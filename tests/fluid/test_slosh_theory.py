@@ -1,14 +1,10 @@
 """The "wcsph" scheme against linear sloshing theory on three cylinders, and its robustness.
 
-Tolerances are the liquid-fidelity targets where this scheme meets them: first mode within 5%
-of w^2 = g k tanh(k d), steady-acceleration surface within 1 deg of atan(a / g), the cup
-feeling -m a, all stepped at the env's 10 ms.  The default PBF scheme misses them at this
-resolution (mode 5-8% fast, surface 1.6-2.7 deg short, zeta 0.19-0.27 in 2.5-3.5 cm cups;
-``docs/liquid.md``), so these tests are specific to the pressure-force scheme.  Its damping
-ratio falls with the cup's radius (the loss sits at the walls), so each cup has its own bound:
-the fidelity target 0.05 in the 3.5 and 4 cm cups, 0.07 in the 2.5 cm one (water's is about
-0.01). With the kernel radius of 2 spacings that PBF uses, the 2.5 and 3.5 cm cups fail them
-(0.078 and 0.055).
+Tolerances are the liquid-fidelity targets: first mode within 5% of w^2 = g k tanh(k d),
+damping ratio under 0.05 (water's is about 0.01), steady-acceleration surface within 1 deg of
+atan(a / g), the cup feeling -m a, all stepped at the env's 10 ms.  The PBF scheme misses them
+at this resolution (mode 5-8% fast, surface 1.6-2.7 deg short, zeta 0.19-0.27 in 2.5-3.5 cm
+cups; ``docs/liquid.md``), so these tests are specific to the pressure-force scheme.
 """
 
 from __future__ import annotations
@@ -25,7 +21,6 @@ from fluid.particles import IN_CUP, SPILLED
 SPACING = 0.005  # m, the env's default resolution
 DT = validation.HOST_DT  # s, the env's physics step
 CUPS = [(0.025, 0.06), (0.035, 0.07), (0.04, 0.09)]  # (inner radius, fill) in m
-MAX_DAMPING = {0.025: 0.07, 0.035: 0.05, 0.04: 0.05}  # per inner radius (module docs)
 
 
 def _cavity(radius: float, fill: float) -> fluid.CupCavity:
@@ -55,7 +50,7 @@ def test_first_mode_damping_and_surface_tilt_follow_theory(wcsph, radius, fill) 
     decay = validation.free_decay(wcsph, radius, amplitude=0.005, seconds=1.5, dt=DT)
     assert decay.clean, decay
     assert abs(decay.frequency_hz / decay.theory_hz - 1) < 0.05, decay
-    assert 0 < decay.damping_ratio < MAX_DAMPING[radius], decay
+    assert 0 < decay.damping_ratio < 0.05, decay
     a = 2.0
     # One reading spreads by about a degree here: the mean of three fills.
     readings = validation.steady_tilts(wcsph, radius, a, DT, fills=3, fill_height=fill)
@@ -64,6 +59,25 @@ def test_first_mode_damping_and_surface_tilt_follow_theory(wcsph, radius, fill) 
     force_x = readings[0][1]
     mass = float(wcsph.liquid_mass()[0])
     assert abs(force_x + mass * a) < 0.05 * mass * a, (force_x, -mass * a)
+    assert wcsph.spilled_fraction()[0] == 0.0
+
+
+def test_the_column_stands_where_the_equation_of_state_puts_it(wcsph) -> None:
+    """At rest the 4 / 9 cm column's mean particle height is the equation of state's: with
+    rho / rho_0 = 1 + g (H - z) / c^2 (eps = g H / c^2) twice the mean height is H (1 - 2 eps
+    / 3).  The "cup_mean" resync holds it there; the first-order density rise alone lets the
+    column sink about 4 points further within 3 s (``docs/liquid.md``)."""
+    radius, fill = CUPS[-1]
+    wcsph.set_cavities(_cavity(radius, fill), 0.004)
+    pose = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
+    wcsph.reset(pose, fill_height=fill)
+    n0 = int(wcsph.num_active()[0])
+    height = n0 * SPACING**3 / (math.pi * radius**2)  # volume / cross-section
+    eps = validation.GRAVITY * height / wcsph.config.sound_speed**2
+    for _ in range(300):
+        wcsph.step(pose, DT)
+    z = wcsph.positions()[0][:n0, 2] - 0.004
+    assert abs(2.0 * z.mean() / height - (1.0 - 2.0 * eps / 3.0)) < 0.02, (z.mean(), height)
     assert wcsph.spilled_fraction()[0] == 0.0
 
 
@@ -152,13 +166,14 @@ def test_integrated_density_starts_hydrostatic_and_resumes_exactly(wcsph) -> Non
     wcsph.reset(np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]), fill_height=fill)
     n0 = int(wcsph.num_active()[0])
     local_z = wcsph.positions()[0][:n0, 2] - 0.004
-    expected = 1.0 + validation.GRAVITY * (fill - local_z) / 5.0**2
+    c2 = wcsph.config.sound_speed**2
+    expected = 1.0 + validation.GRAVITY * (fill - local_z) / c2
     np.testing.assert_allclose(wcsph.state_dict()["density"][0, :n0], expected, atol=1e-6)
     validation.settle(wcsph, 0.2, DT, fill_height=fill)
     density = wcsph.state_dict()["density"][0, :n0]
     local_z = wcsph.positions()[0][:n0, 2] - 0.004
     # Pressure reaches the top layer: no kernel-deep band at rest density.
-    assert density[local_z > fill - 0.008].mean() > 1.0 + 0.5 * validation.GRAVITY * 0.0025 / 25
+    assert density[local_z > fill - 0.008].mean() > 1.0 + 0.5 * validation.GRAVITY * 0.0025 / c2
     poses = [np.array([[0.5 * 3.0 * (k * DT) ** 2, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
              for k in range(1, 9)]  # 3 m/s^2 from rest
     for pose in poses[:4]:
@@ -235,8 +250,9 @@ def test_laminar_viscosity_is_the_laplacian_in_the_bulk(wcsph, viscous_wcsph) ->
     dt = 2.0e-4  # one substep
     pose = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
     # A settled liquid: the seeding's rings are not symmetric about each particle, and on them
-    # the term's first-order error swamps the Laplacian.
-    _settle(wcsph, radius, fill, seconds=0.5)
+    # the term's first-order error swamps the Laplacian (after 0.5 s at rest the ratio below
+    # reads 0.80, after 1 s 1.00).
+    _settle(wcsph, radius, fill, seconds=1.0)
     state = wcsph.state_dict()
     x = state["positions"][0].astype(np.float64)
     active = state["active"][0]
@@ -275,7 +291,9 @@ def test_the_integrated_density_is_held_within_its_bounds(wcsph) -> None:
     state = wcsph.state_dict()
     active = np.flatnonzero(state["active"][0])
     assert lowest < state["density"][0][active].min()
-    assert state["density"][0][active].max() < 1.1 < highest
+    # At most twice the hydrostatic compression at the floor, far inside the bounds.
+    assert state["density"][0][active].max() < (
+        1.0 + 2.0 * validation.GRAVITY * fill / wcsph.config.sound_speed**2) < highest
     state["density"][0][active[:20]] = 50.0
     state["density"][0][active[20:40]] = -50.0
     wcsph.load_state_dict(state)

@@ -13,7 +13,6 @@ DENSITY_MODES = ("continuity", "summation")
 DEFAULT_ARTIFICIAL_VISCOSITY = {"continuity": 0.01, "summation": 0.04}
 DEFAULT_DENSITY_DIFFUSION = 0.1  # delta of "continuity", times the kernel radius
 DENSITY_RESYNCS = ("cup_mean", "off")
-WCSPH_PAIR_LOOPS = ("auto", "half")
 
 
 @dataclass(frozen=True)
@@ -38,8 +37,6 @@ class WCSPHConfig(LiquidConfig):
 
     smoothing_ratio: float = 2.4
     xsph_viscosity: float = 0.0
-    pair_loops: str = "auto"
-    """"auto" or "half": WCSPH runs on the half pair loops (CPU) only."""
     sound_speed: float = 3.1
     """c (m/s, > 0) of the equation of state p = rho_0 c^2 (rho / rho_0 - 1); the
     hydrostatic compression at depth d is g d / c^2 (7.1% at 7 cm for 3.1 m/s).  With
@@ -73,8 +70,6 @@ class WCSPHConfig(LiquidConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        self._check_choice("pair_loops", WCSPH_PAIR_LOOPS,
-                           ': WCSPH runs on the "half" pair loops (CPU) only')
         self._check_real("sound_speed", low=0.0, low_open=True, unit="m/s")
         self._check_real("acoustic_courant", low=0.0, high=1.0, low_open=True)
         if self.artificial_viscosity is not None:

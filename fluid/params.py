@@ -55,6 +55,12 @@ def _scheme_terms(config: LiquidConfig) -> _SchemeTerms:
     raise ValueError(f"config must be a PBFConfig or a WCSPHConfig, got {type(config).__name__}")
 
 
+def _list_length(smoothing_ratio: float) -> int:
+    """A neighbour list's room: 1.5x the rest lattice's sites within h, a power of two (64 at
+    PBF's h = 2 s, 128 at WCSPH's 2.4 s, whose compressed floor layers pass 64)."""
+    return 1 << math.ceil(math.log2(1.5 * 4.0 / 3.0 * math.pi * smoothing_ratio**3))
+
+
 @dataclass(frozen=True)
 class SolverParams:
     """Constants of one solver instance (see ``configuration*.py`` for the settings)."""
@@ -182,7 +188,7 @@ class SolverParams:
             rest_substeps=int(config.rest_substeps),
             max_speed=10.0,  # far above robot-induced liquid speeds
             wall_table_size=64,
-            max_neighbours=64,
+            max_neighbours=_list_length(config.smoothing_ratio),
             max_candidates=max_candidates,
             skin=skin,
             reach=reach,

@@ -11,7 +11,7 @@ layout; everything else lives here or in the parts both schemes use:
 * ``neighbours.py``  grid keys, counting sort, Verlet candidate lists;
 * ``constraints.py`` the kernels and pair terms (density constraint, lambda, XSPH, vorticity);
 * ``substep.py``     prediction and neighbour search, shared by every pair layout;
-* ``layout_full.py`` / ``layout_half.py`` / ``layout_wcsph.py``  the loops over the pair sums.
+* ``layout_full.py`` / ``layout_half.py`` / ``layout_wcsph*.py``  the loops over the pair sums.
 
 All environments share one set of flat particle fields of size ``num_envs * P`` (particle i
 belongs to env ``i // P``), so every env steps in the same few kernel launches.

@@ -28,8 +28,9 @@ travel and the liquid CFL max|v| dt <= s / 2, capped at ``max_substeps``), with 
 cap also bounded by the acoustic CFL condition dt <= C h / c (``acoustic_courant`` C, 0.65 by
 default) and the viscous one dt <= 0.125 (h / 2)^2 / nu (:meth:`WCSPHConfig.substep_cap`); no
 iterations.  At the defaults (s = 5 mm, h = 2.4 s, c = 3.1 m/s) that is 2.5 ms, 4 substeps per
-10 ms step, about 1.3x PBF's substeps in a carried cup.  CPU only (the
-``"half"`` pair loops).
+10 ms step, about 1.3x PBF's substeps in a carried cup.  Both pair layouts: the half lists on
+one CPU thread (``layout_wcsph.py``), the full lists in parallel loops for CUDA
+(``layout_wcsph_full.py``).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from numpy.typing import NDArray
 
 from .configuration_wcsph import WCSPHConfig
 from .layout_wcsph import WcsphHalfLoops
+from .layout_wcsph_full import WcsphFullLoops
 from .params import GRAVITY
 from .solver import LiquidSolver, ResetExtra
 from .substep import SubstepLoops
@@ -49,7 +51,7 @@ __all__ = ["WCSPHConfig", "WCSPHFluid"]
 
 
 class WCSPHFluid(LiquidSolver):
-    """Batched WCSPH liquid in one cup per environment (CPU).
+    """Batched WCSPH liquid in one cup per environment.
 
     Takes :class:`~fluid.solver.LiquidSolver`'s arguments; the scheme's settings are a
     :class:`~fluid.configuration_wcsph.WCSPHConfig` (``config=``) or its fields as keyword
@@ -62,17 +64,10 @@ class WCSPHFluid(LiquidSolver):
     scheme: ClassVar[str] = "wcsph"
     config_class: ClassVar[type[WCSPHConfig]] = WCSPHConfig
     config: WCSPHConfig
-    loops: WcsphHalfLoops
+    loops: WcsphHalfLoops | WcsphFullLoops
 
     def _layout(self) -> type[SubstepLoops]:
-        return WcsphHalfLoops
-
-    def _resolve_pair_loops(self, pair_loops: str) -> str:
-        pair_loops = super()._resolve_pair_loops(pair_loops)
-        if pair_loops != "half":
-            raise ValueError('scheme="wcsph" runs on the "half" pair loops (CPU) only; use '
-                             f'scheme="pbf" with pair_loops={pair_loops!r}')
-        return pair_loops
+        return WcsphHalfLoops if self.half else WcsphFullLoops
 
     def _substep_cap(self) -> float:
         return self.config.substep_cap()

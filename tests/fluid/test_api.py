@@ -228,13 +228,33 @@ def test_shepard_lambdas_are_the_same_solver_in_both_layouts(cup_sim: fluid.PBFF
     assert np.nanmedian(gap) > 1e-5
 
 
+def test_wcsph_half_pair_loops_match_full_pair_loops(cup_sim: fluid.PBFFluid) -> None:
+    """WCSPH's passes on the half lists (CPU) and its loops on the full lists (CUDA's
+    layout) are the same solver, the integrated density and its "cup_mean" resync included:
+    positions, wrench and densities agree to float rounding through a shake."""
+    half = fluid.Liquid(cup_sim.cavities[0], fill_height=float(cup_sim.fill_height[0]),
+                        particle_spacing=SPACING, cavity_offset=cup_sim.cavity_offset,
+                        scheme="wcsph")
+    full = fluid.Liquid(cup_sim.cavities[0], fill_height=float(cup_sim.fill_height[0]),
+                        particle_spacing=SPACING, cavity_offset=cup_sim.cavity_offset,
+                        scheme="wcsph", pair_loops="full")
+    assert half.config.effective_density_resync == "cup_mean"
+    half.reset(pose())
+    for _ in range(40):
+        half.step(pose(), DT)
+    _assert_layouts_agree(half, full, half.state_dict())
+    np.testing.assert_allclose(half.state_dict()["density"], full.state_dict()["density"],
+                               rtol=0, atol=1e-4)
+
+
 def _like(sim: fluid.PBFFluid, **options) -> fluid.PBFFluid:
     """A solver for ``sim``'s cup and fill with other config fields."""
     return fluid.PBFFluid(sim.cavities[0], fill_height=float(sim.fill_height[0]),
                           particle_spacing=SPACING, cavity_offset=sim.cavity_offset, **options)
 
 
-def _assert_layouts_agree(half: fluid.PBFFluid, full: fluid.PBFFluid, settled_state) -> None:
+def _assert_layouts_agree(half: fluid.LiquidSolver, full: fluid.LiquidSolver,
+                          settled_state) -> None:
     """Both solvers stepped from ``settled_state`` through a shake agree to float rounding.
     Some particles are frozen in the middle of the liquid, so rows that only scatter and
     lists that hold frozen particles before and after a row are both exercised."""

@@ -85,7 +85,7 @@ def test_wcsph_fields_are_checked() -> None:
     _one_line_error(WCSPHConfig, "acoustic_courant", 1.2)
     assert "kinematic viscosity >= 0" in _one_line_error(WCSPHConfig, "viscosity", -1e-6)
     assert "('continuity', 'summation')" in _one_line_error(WCSPHConfig, "density_mode", "sum")
-    assert '"half" pair loops' in _one_line_error(WCSPHConfig, "pair_loops", "full")
+    assert "('auto', 'half', 'full')" in _one_line_error(WCSPHConfig, "pair_loops", "quarter")
     assert "('cup_mean', 'off')" in _one_line_error(WCSPHConfig, "density_resync", "each")
     assert "setting of" in _one_line_error(WCSPHConfig, "density_resync", "off",
                                            density_mode="summation")

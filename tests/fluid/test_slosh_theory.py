@@ -122,8 +122,8 @@ def test_scheme_choices_are_checked() -> None:
     cav = _cavity(0.035, 0.05)
     with pytest.raises(ValueError, match=r"scheme must be one of \('pbf', 'wcsph'\)"):
         fluid.Liquid(cav, fill_height=0.05, scheme="sph")
-    with pytest.raises(ValueError, match='runs on the "half" pair loops'):
-        fluid.Liquid(cav, fill_height=0.05, scheme="wcsph", pair_loops="full")
+    with pytest.raises(ValueError, match=r"pair_loops must be one of \('auto', 'half', 'full'\)"):
+        fluid.Liquid(cav, fill_height=0.05, scheme="wcsph", pair_loops="quarter")
     with pytest.raises(ValueError, match=r"density_mode must be one of \('continuity', "
                                          r"'summation'\)"):
         fluid.Liquid(cav, fill_height=0.05, scheme="wcsph", density_mode="sum")

@@ -100,6 +100,8 @@ class WcsphTerms:
             if ti.static(self.resyncs_density):
                 if st == IN_CUP:
                     pt.density[i] += self.resync_shift[e]
+            # The density holds until the rate pass: its pressure term, once per particle.
+            pt.lam[i] = self.pressure_term(pt.density[i], st)
         return p
 
 
@@ -151,31 +153,69 @@ class WcsphTerms:
 
     @ti.func
     def pressure(self, i: ti.i32) -> ti.f32:
-        """q_i = p_i / (rho_0 rho~_i^2): from the integrated density ("continuity"), else as
-        the density pass left it in ``lam``."""
+        """q_i = p_i / (rho_0 rho~_i^2) of a moving particle (else 0), as the prediction
+        ("continuity") or the density pass ("summation") left it in ``lam``."""
         q = 0.0
-        if ti.static(self.integrates_density):
-            q = self.pressure_term(self.particles.density[i], self.particles.state[i])
-        else:
+        st = self.particles.state[i]
+        if st == IN_CUP or st == SPILLED:
             q = self.particles.lam[i]
         return q
 
+    @ti.func
+    def pair_force(self, i: ti.i32, j: ti.i32, dx: ti.template(), r2: ti.f32, g: ti.template(),
+                   vi: ti.template(), qi: ti.f32, specific_force: ti.template()):
+        """Pair (i, j)'s share of a_i, -(q_i + q_j + Pi_ij) grad W~_ij plus the laminar
+        viscosity's, and (with "continuity") of d rho~_i/dt, the diffusion; both flip sign
+        for j.  dx = x_i - x_j, r2 = |dx|^2, g = grad_i W~_ij.  The full lists' force loop
+        calls it; the half lists' force row spells the same terms out, which runs its serial
+        loop about a fifth faster on CPU (``benchmarks/bench_fluid.py``)."""
+        pt = self.particles
+        inv_r2 = 1.0 / (r2 + ti.static(0.01 * self.prm.h2))
+        dv = vi - pt.vel[j]
+        vr = dv.dot(dx)
+        pij = 0.0
+        if vr < 0.0:  # approaching: Monaghan's viscosity (1992), mu_ij < 0
+            pij = -ti.static(self.prm.artificial_viscosity * self.prm.sound_speed
+                             * self.prm.h) * vr * inv_r2
+        term = -(qi + self.pressure(j) + pij) * g
+        if ti.static(self.prm.viscosity > 0):
+            # Morris et al. (1997) with rho_j ~ rho_0: m_j grad W_ij / rho_0 is g.
+            term += (ti.static(2.0 * self.prm.viscosity) * dx.dot(g) * inv_r2) * dv
+        diff = 0.0
+        if ti.static(self.integrates_density):
+            diff = self.diffusion_term(i, j, dx, g, inv_r2, specific_force)
+        return term, diff
 
     @ti.func
-    def diffusion_term(self, i: ti.i32, j: ti.i32, dx: ti.template(),
-                       g: ti.template()) -> ti.f32:
+    def kernel_terms(self, dx: ti.template(), r2: ti.f32):
+        """W~_ij and grad_i W~_ij of the pair at offset dx, r2 = |dx|^2: zero beyond h, the
+        gradient zero at r = 0 (``pair_terms`` without PBF's s_corr)."""
+        w = 0.0
+        g = ti.Vector([0.0, 0.0, 0.0])
+        if r2 < self.prm.h2:
+            w = self.terms.poly6(r2)
+            if r2 > 1e-14:
+                inv_r = ti.rsqrt(r2)
+                x = self.prm.h - r2 * inv_r
+                g = (-self.prm.c_spiky * x * x * inv_r) * dx
+        return w, g
+
+
+    @ti.func
+    def diffusion_term(self, i: ti.i32, j: ti.i32, dx: ti.template(), g: ti.template(),
+                       inv_r2: ti.f32, specific_force: ti.template()) -> ti.f32:
         """Pair (i, j)'s delta-SPH density diffusion into rho~_i (``density_rate_row``):
         -2 delta h c (rho~_j - rho~_i - (rho~H_j - rho~H_i)) x_ij . grad W~_ij / |x_ij|^2,
-        the hydrostatic reference where either particle is in the cup."""
+        the hydrostatic reference where either particle is in the cup; ``inv_r2`` is
+        1 / (|x_ij|^2 + 0.01 h^2) and ``specific_force`` the env's a_cup - g."""
         pt = self.particles
         reference = 0.0
         # A pair that has left the cup (a pouring stream) is not at rest in it.
         if pt.state[i] == IN_CUP or pt.state[j] == IN_CUP:
-            specific_force = self.specific_force[i // self.prm.particles_per_env]
             reference = ti.static(1.0 / self.prm.sound_speed ** 2) * specific_force.dot(dx)
         jump = pt.density[j] - pt.density[i] - reference
         return (-ti.static(2.0 * self.prm.density_diffusion * self.prm.h * self.prm.sound_speed)
-                * jump * dx.dot(g) / (dx.dot(dx) + ti.static(0.01 * self.prm.h2)))
+                * jump * dx.dot(g) * inv_r2)
 
 
 
@@ -228,7 +268,8 @@ class WcsphHalfLoops(WcsphTerms, HalfPairLoops):
         rho = terms.poly6(0.0) + self.partial_rho[i]
         for p in range(self.pair_start[k], self.pair_start[k + 1]):
             j = self.pair_j[p]
-            w, g, _ = terms.pair_terms(pi - pt.predicted[j])
+            dx = pi - pt.predicted[j]
+            w, g = self.kernel_terms(dx, dx.dot(dx))
             self.pair_grad[p] = g
             rho += w
             self.partial_rho[j] += w
@@ -294,8 +335,6 @@ class WcsphHalfLoops(WcsphTerms, HalfPairLoops):
         here and cached for the density-rate pass."""
         pt = self.particles
         terms = self.terms
-        visc = ti.static(self.prm.artificial_viscosity * self.prm.sound_speed * self.prm.h)
-        eta2 = ti.static(0.01 * self.prm.h2)
         at = ti.static(self.pair_positions)
         st = pt.state[i]
         qi = self.pressure(i)
@@ -304,21 +343,27 @@ class WcsphHalfLoops(WcsphTerms, HalfPairLoops):
         acc = self.partial_vec[i]
         diffusion = 0.0
         kernel_sum = 0.0
+        specific_force = self.specific_force[i // self.prm.particles_per_env]
+        visc = ti.static(self.prm.artificial_viscosity * self.prm.sound_speed * self.prm.h)
+        eta2 = ti.static(0.01 * self.prm.h2)
         for p in range(self.pair_start[k], self.pair_start[k + 1]):
             j = self.pair_j[p]
             dx = pi - at[j]
-            vr = (vi - pt.vel[j]).dot(dx)
+            r2 = dx.dot(dx)
+            inv_r2 = 1.0 / (r2 + eta2)
+            dv = vi - pt.vel[j]
+            vr = dv.dot(dx)
             pij = 0.0
             if vr < 0.0:  # approaching: Monaghan's viscosity (1992), mu_ij < 0
-                pij = -visc * vr / (dx.dot(dx) + eta2)
+                pij = -visc * vr * inv_r2
             g = ti.Vector([0.0, 0.0, 0.0])
             if ti.static(self.integrates_density):
-                w, g, _ = terms.pair_terms(dx)
+                w, g = self.kernel_terms(dx, r2)
                 self.pair_grad[p] = g
                 if ti.static(self.resyncs_density):
                     kernel_sum += w
                     self.partial_sum[j] += w
-                diff = self.diffusion_term(i, j, dx, g)  # antisymmetric
+                diff = self.diffusion_term(i, j, dx, g, inv_r2, specific_force)  # antisymmetric
                 diffusion += diff
                 self.partial_rho[j] -= diff
             else:
@@ -326,8 +371,7 @@ class WcsphHalfLoops(WcsphTerms, HalfPairLoops):
             term = -(qi + self.pressure(j) + pij) * g
             if ti.static(self.prm.viscosity > 0):
                 # Morris et al. (1997) with rho_j ~ rho_0: m_j grad W_ij / rho_0 is g.
-                term += (ti.static(2.0 * self.prm.viscosity) * dx.dot(g)
-                         / (dx.dot(dx) + eta2)) * (vi - pt.vel[j])
+                term += (ti.static(2.0 * self.prm.viscosity) * dx.dot(g) * inv_r2) * dv
             acc += term
             self.partial_vec[j] -= term
         if ti.static(self.resyncs_density):

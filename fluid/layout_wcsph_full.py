@@ -57,20 +57,22 @@ class WcsphFullLoops(WcsphTerms, FullPairLoops):
 
     @ti.func
     def neighbour_lists(self):
-        """Each moving particle's candidates within h of its predicted position."""
+        """Each moving particle's candidates within h of its predicted position (which with
+        "continuity" is x^n projected onto the boundary), as the half lists' pairs."""
         h2 = ti.static(self.prm.h2)
         pt = self.particles
+        at = ti.static(pt.predicted)
         cand_count = ti.static(self.grid.candidate_count)
         cand_ids = ti.static(self.grid.candidate_ids)
         for i in range(self.prm.num_particles):
             st = pt.state[i]
             self.neighbour_count[i] = 0
             if st == IN_CUP or st == SPILLED:
-                pi = pt.predicted[i]
+                pi = at[i]
                 cnt = 0
                 for n in range(cand_count[i]):
                     j = cand_ids[i, n]
-                    dv = pi - pt.predicted[j]
+                    dv = pi - at[j]
                     self.neighbour_ids[i, cnt] = j  # branch-free append: slot cnt is rewritten
                     cnt = ti.min(cnt + ti.cast(dv.dot(dv) < h2, ti.i32),
                                  self.prm.max_neighbours - 1)
@@ -88,7 +90,8 @@ class WcsphFullLoops(WcsphTerms, FullPairLoops):
                 pi = pt.predicted[i]
                 rho = terms.poly6(0.0)
                 for n in range(self.neighbour_count[i]):
-                    w, _, _ = terms.pair_terms(pi - pt.predicted[self.neighbour_ids[i, n]])
+                    dx = pi - pt.predicted[self.neighbour_ids[i, n]]
+                    w, _ = self.kernel_terms(dx, dx.dot(dx))
                     rho += w
                 if st == IN_CUP and pt.wall_dist[i] < self.prm.h:
                     rho += terms.wall_table(terms.wall_density_table, pt.wall_dist[i])
@@ -101,8 +104,6 @@ class WcsphFullLoops(WcsphTerms, FullPairLoops):
         with "continuity" also the diffusion's rate and, with the resync, the kernel sum."""
         pt = self.particles
         terms = self.terms
-        visc = ti.static(self.prm.artificial_viscosity * self.prm.sound_speed * self.prm.h)
-        eta2 = ti.static(0.01 * self.prm.h2)
         at = ti.static(self.pair_positions)
         for i in range(self.prm.num_particles):
             st = pt.state[i]
@@ -113,22 +114,16 @@ class WcsphFullLoops(WcsphTerms, FullPairLoops):
                 acc = ti.Vector([0.0, 0.0, 0.0])
                 diffusion = 0.0
                 kernel_sum = 0.0
+                specific_force = self.specific_force[i // self.prm.particles_per_env]
                 for n in range(self.neighbour_count[i]):
                     j = self.neighbour_ids[i, n]
                     dx = pi - at[j]
-                    vr = (vi - pt.vel[j]).dot(dx)
-                    pij = 0.0
-                    if vr < 0.0:  # approaching: Monaghan's viscosity (1992), mu_ij < 0
-                        pij = -visc * vr / (dx.dot(dx) + eta2)
-                    w, g, _ = terms.pair_terms(dx)
-                    if ti.static(self.integrates_density):
-                        diffusion += self.diffusion_term(i, j, dx, g)
-                        kernel_sum += w
-                    term = -(qi + self.pressure(j) + pij) * g
-                    if ti.static(self.prm.viscosity > 0):
-                        term += (ti.static(2.0 * self.prm.viscosity) * dx.dot(g)
-                                 / (dx.dot(dx) + eta2)) * (vi - pt.vel[j])
+                    r2 = dx.dot(dx)
+                    w, g = self.kernel_terms(dx, r2)
+                    term, diff = self.pair_force(i, j, dx, r2, g, vi, qi, specific_force)
                     acc += term
+                    diffusion += diff
+                    kernel_sum += w
                 if st == IN_CUP and pt.wall_dist[i] < self.prm.h:
                     gw = terms.wall_table(terms.wall_gradient_table, pt.wall_dist[i])
                     acc -= 2.0 * qi * gw * pt.wall_normal[i]
@@ -190,7 +185,8 @@ class WcsphFullLoops(WcsphTerms, FullPairLoops):
             rate = 0.0
             for n in range(self.neighbour_count[i]):  # empty unless moving at the force loop
                 j = self.neighbour_ids[i, n]
-                _, g, _ = self.terms.pair_terms(pi - at[j])
+                dx = pi - at[j]
+                _, g = self.kernel_terms(dx, dx.dot(dx))
                 rate += (vi - pt.vel_raw[j]).dot(g)
             if ti.static(self.resyncs_density):
                 self.pair_sum[i] = self.kernel_sum[i]

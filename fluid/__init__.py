@@ -15,7 +15,7 @@ Quick start::
     sim.spilled_fraction(), sim.cup_wrench(), sim.liquid_mass(), sim.positions()
 
 Schemes
-    ``SCHEMES`` = ("pbf", "wcsph"), ``DEFAULT_SCHEME`` = "pbf".  Each scheme is a config
+    ``SCHEMES`` = ("pbf", "wcsph"), ``DEFAULT_SCHEME`` = "wcsph".  Each scheme is a config
     dataclass (validated on construction, one-line ValueErrors) and a solver class sharing the
     host API of ``solver.LiquidSolver``:
 

@@ -21,7 +21,7 @@ from .configuration_wcsph import WCSPHConfig
 if TYPE_CHECKING:
     from .solver import LiquidSolver
 
-DEFAULT_SCHEME = "pbf"
+DEFAULT_SCHEME = "wcsph"
 # name -> (config class, solver module, solver class name)
 _REGISTRY: dict[str, tuple[type[LiquidConfig], str, str]] = {
     "pbf": (PBFConfig, ".pbf", "PBFFluid"),

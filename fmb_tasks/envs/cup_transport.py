@@ -61,13 +61,14 @@ class CupTransportEnv(BaseEnv):
 
     **Task kwargs** (besides ManiSkill's own):
     - ``split``: one of ``fmb_tasks.splits.SPLITS``;
-    - ``fluid`` (True): simulate the liquid (Taichi PBF) at every physics step;
+    - ``fluid`` (True): simulate the liquid (Taichi SPH) at every physics step;
     - ``particle_spacing`` (0.005 m): liquid resolution, about 1-2.4k particles per cup;
     - ``fluid_two_way`` (True): also apply the sloshing force to the cup (CPU backend);
     - ``liquid_in_sensors`` (False): draw the liquid into the RGB observations;
-    - ``liquid_scheme`` (``fluid.DEFAULT_SCHEME``, "pbf"): the liquid solver, one of
-      ``fluid.SCHEMES`` ("wcsph": the pressure-force scheme, closer to sloshing theory and
-      about twice the cost; ``docs/liquid.md``);
+    - ``liquid_scheme`` (``fluid.DEFAULT_SCHEME``, "wcsph"): the liquid solver, one of
+      ``fluid.SCHEMES`` ("wcsph": weakly compressible SPH, on linear sloshing theory's first
+      mode, damping and tilt; "pbf": position-based fluids, stiffer and far more damped;
+      ``docs/liquid.md``);
     - ``fluid_sleep_after`` (1.0 s, None: never): hold the liquid at rest once the cup has
       stood still this long (the liquid config's ``sleep_after``); any cup motion wakes it;
     - ``robot_init_qpos_noise`` (0.02 rad);

@@ -356,13 +356,19 @@ def test_shared_pair_terms_match_the_numpy_kernels(cup_sim: fluid.PBFFluid) -> N
     np.testing.assert_allclose(out[:, 4], scorr, rtol=1e-4, atol=1e-6 * np.abs(scorr).max())
 
 
-def test_liquid_builds_the_default_scheme_step_for_step(cup_sim: fluid.PBFFluid,
+def test_liquid_builds_the_named_and_the_default_scheme(cup_sim: fluid.PBFFluid,
                                                         settled_state) -> None:
-    """``fluid.Liquid`` with the constructor's arguments and no scheme is the default scheme's
-    solver, with the same config, and steps bit for bit as that class built directly."""
+    """``fluid.Liquid`` with the constructor's arguments and no scheme builds the default
+    scheme's solver with its default config; with ``scheme="pbf"`` it is ``PBFFluid`` with the
+    same config, and steps bit for bit as that class built directly."""
+    default = fluid.Liquid(cup_sim.cavities[0], fill_height=float(cup_sim.fill_height[0]),
+                           particle_spacing=SPACING, cavity_offset=cup_sim.cavity_offset)
+    assert type(default) is fluid.solver_class(fluid.DEFAULT_SCHEME)
+    assert default.config == fluid.config_class(fluid.DEFAULT_SCHEME)()
     twin = fluid.Liquid(cup_sim.cavities[0], fill_height=float(cup_sim.fill_height[0]),
-                        particle_spacing=SPACING, cavity_offset=cup_sim.cavity_offset)
-    assert type(twin) is fluid.solver_class(fluid.DEFAULT_SCHEME) is fluid.PBFFluid
+                        particle_spacing=SPACING, cavity_offset=cup_sim.cavity_offset,
+                        scheme="pbf")
+    assert type(twin) is fluid.PBFFluid
     assert twin.config == cup_sim.config == fluid.PBFConfig()
     for sim in (cup_sim, twin):
         sim.load_state_dict(settled_state)

@@ -26,7 +26,7 @@ def _one_line_error(config_class: type, field: str, value: object, **others: obj
 
 
 def test_scheme_defaults_are_the_configs_own() -> None:
-    assert fluid.DEFAULT_SCHEME == "pbf" and fluid.DEFAULT_SCHEME in fluid.SCHEMES
+    assert fluid.DEFAULT_SCHEME == "wcsph" and fluid.DEFAULT_SCHEME in fluid.SCHEMES
     assert list(fluid.SCHEMES) == ["pbf", "wcsph"]
     pbf, wcsph = PBFConfig(), WCSPHConfig()
     assert (pbf.smoothing_ratio, pbf.xsph_viscosity, pbf.solver_iterations) == (2.0, 0.01, 3)
@@ -109,7 +109,7 @@ def test_liquid_rejects_unknown_schemes_and_fields_in_one_line() -> None:
     with pytest.raises(ValueError, match=r"^scheme must be one of \('pbf', 'wcsph'\), got 'sph'$"):
         fluid.Liquid(CAVITY, fill_height=0.05, scheme="sph")
     with pytest.raises(ValueError) as info:
-        fluid.Liquid(CAVITY, fill_height=0.05, sound_speed=5.0)  # a WCSPH field, on PBF
+        fluid.Liquid(CAVITY, fill_height=0.05, scheme="pbf", sound_speed=5.0)  # WCSPH's field
     message = str(info.value)
     assert "\n" not in message and "'sound_speed'" in message and "'solver_iterations'" in message
     with pytest.raises(ValueError, match="has no field 'solver_iterations'; valid fields"):

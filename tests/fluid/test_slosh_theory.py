@@ -129,7 +129,7 @@ def test_scheme_choices_are_checked() -> None:
         fluid.Liquid(cav, fill_height=0.05, scheme="wcsph", density_mode="sum")
     # PBF projects onto the summed density: its config has no density mode.
     with pytest.raises(ValueError, match="PBFConfig .* has no field 'density_mode'"):
-        fluid.Liquid(cav, fill_height=0.05, density_mode="continuity")
+        fluid.Liquid(cav, fill_height=0.05, scheme="pbf", density_mode="continuity")
     with pytest.raises(ValueError, match="density_diffusion is a setting of"):
         fluid.Liquid(cav, fill_height=0.05, scheme="wcsph", density_mode="summation",
                      density_diffusion=0.2)

@@ -19,7 +19,8 @@ the PBF solver's normalised ones (``constraints.py``), so m_j grad W_ij / rho_0 
 
 The density comes in two ways (``density_mode``).  "summation": rho~_i = sum_j W~_ij + Psi~,
 evaluated in the density pass.  "continuity" (the default): rho~_i is a state variable; the
-force pass reads q from it and caches each pair's grad W~_ij at x^n, and the rate pass then
+prediction takes q from it (into ``lam``, once per particle), the force pass caches each
+pair's grad W~_ij at x^n, and the rate pass then
 integrates delta-SPH's continuity equation with the new velocities, while the wall's part
 Psi~(d_i) is updated from the wall distance at each substep's start.  With ``density_resync``
 "cup_mean" the force pass also sums the pairs' W~_ij at x^n, so the rise of that sum since the
@@ -64,7 +65,6 @@ class WcsphTerms:
         self.resync_error = ti.field(ti.f32, self.prm.num_envs)
         self.resync_count = ti.field(ti.i32, self.prm.num_envs)
         self.resync_shift = ti.field(ti.f32, self.prm.num_envs)
-
 
     def set_cup_acceleration(self, acceleration: NDArray[np.float64]) -> None:
         """The cups' accelerations (num_envs, 3) in m/s^2 over the coming step."""

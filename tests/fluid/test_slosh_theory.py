@@ -81,6 +81,29 @@ def test_the_column_stands_where_the_equation_of_state_puts_it(wcsph) -> None:
     assert wcsph.spilled_fraction()[0] == 0.0
 
 
+def test_carried_gently_it_keeps_its_liquid_and_tipped_over_it_pours(wcsph) -> None:
+    """A smooth 10 cm carry in 1 s spills nothing; turned 150 deg in 0.5 s, most of the
+    liquid pours out and comes to rest on the floor plane (the PBF test's protocol)."""
+    radius, fill = CUPS[1]
+    _settle(wcsph, radius, fill, seconds=0.5)
+    wcsph.set_obstacles(np.zeros((1, 0, 6)), floor_height=-0.2)
+    try:
+        for k in range(100):
+            t = (k + 1) * DT
+            wcsph.step(np.array([[0.05 * (1 - math.cos(math.pi * t)), 0.0, 0.0,
+                                  1.0, 0.0, 0.0, 0.0]]), DT)
+        assert wcsph.spilled_fraction()[0] == 0.0
+        m0 = float(wcsph.liquid_mass()[0])
+        for k in range(90):
+            q = fluid.axis_angle_quat([1, 0, 0], math.radians(150) * min((k + 1) * DT / 0.5, 1))
+            wcsph.step(np.concatenate([[0.1, 0.0, 0.0], q])[None], DT)
+        assert wcsph.spilled_fraction()[0] > 0.6, wcsph.spilled_fraction()
+        assert wcsph.liquid_mass()[0] < 0.4 * m0
+        assert np.nanmin(wcsph.positions()[0][:, 2]) >= -0.2 - 1e-4
+    finally:
+        wcsph.set_obstacles(np.zeros((1, 0, 6)), floor_height=-1e3)
+
+
 def test_settles_and_holds_through_a_hard_shake(wcsph) -> None:
     radius, fill = 0.035, 0.03  # the PBF shake test's cup: 7 cm of freeboard
     _settle(wcsph, radius, fill, rim=0.10)

@@ -1,7 +1,7 @@
 """Throughput of the liquid solver in particle-substeps per second (CPU by default).
 
 Usage: python benchmarks/bench_fluid.py [--device cpu] [--steps 60] [--sizes 1000 2000 5000]
-       [--repeats 3] [--baseline MODULE] [--solvers base scheme=wcsph ...]
+       [--repeats 3] [--baseline MODULE] [--solvers scheme=pbf scheme=wcsph ...]
 One substep = predict + neighbour search + all solver iterations + velocity/XSPH update.
 ``--baseline`` names another importable copy of the library (e.g. an older ``fluid`` copied to
 a package ``fluid_old`` on PYTHONPATH); ``--solvers`` lists solver settings (``base`` or

@@ -1,6 +1,6 @@
 """Static tilt against geometry: when a cup starts to lose liquid, and how much it loses.
 
-    python benchmarks/spill_onset.py --solvers base scheme=wcsph,density=continuity
+    python benchmarks/spill_onset.py --solvers scheme=pbf base
 
 For one cup of each family (the train distribution's first draw) filled to ``--fill-fraction``
 of its cavity, geometry gives the tilt at which the level surface reaches the rim

@@ -1,6 +1,6 @@
 """The free surface under a steady sideways acceleration, window by window, per solver setting.
 
-    python benchmarks/tilt_windows.py --variants base scheme=wcsph --radius 0.035 --fill 0.07
+    python benchmarks/tilt_windows.py --variants scheme=pbf base --radius 0.035 --fill 0.07
 
 ``fluid.validation.steady_tilt`` (the check in ``fluid_fidelity.py`` and the tests) ramps the
 acceleration in over 0.3 s and averages the surface slope over 0.9-1.5 s.  A liquid that

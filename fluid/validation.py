@@ -44,7 +44,7 @@ OPTION_ALIASES = {"substep": "max_substep_dt", "xsph": "xsph_viscosity",
                   "delta": "density_diffusion", "gradients": "constraint_gradients"}
 _INTEGER_OPTIONS = ("solver_iterations",)
 _TEXT_OPTIONS = ("scheme", "density_mode", "pair_loops", "constraint_gradients",
-                 "lambda_smoothing")
+                 "lambda_smoothing", "density_resync")
 
 
 def solver_options(text: str) -> dict[str, Any]:

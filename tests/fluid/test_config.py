@@ -120,6 +120,20 @@ def test_liquid_rejects_unknown_schemes_and_fields_in_one_line() -> None:
         fluid.PBFFluid(CAVITY, fill_height=0.05, scheme="wcsph")
 
 
+def test_benchmark_variants_parse_into_liquid_arguments() -> None:
+    """``validation.solver_options`` reads the benchmarks' ``key=value`` variants: text fields
+    stay text, integer fields integers, the rest floats, short names resolved."""
+    from fluid import validation
+
+    assert validation.solver_options("base") == {}
+    assert validation.solver_options("scheme=wcsph,density_resync=off,sound_speed=3.25") == {
+        "scheme": "wcsph", "density_resync": "off", "sound_speed": 3.25}
+    assert validation.solver_options("scheme=pbf,iterations=4,density=continuity") == {
+        "scheme": "pbf", "solver_iterations": 4, "density_mode": "continuity"}
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        validation.solver_options("scheme")
+
+
 def test_names_and_configs_load_without_taichi() -> None:
     """CLIs read ``fluid.DEFAULT_SCHEME`` / ``SCHEMES`` and check configs at parse time; the
     solver classes (and Taichi) load on first use."""

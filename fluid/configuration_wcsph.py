@@ -76,19 +76,18 @@ class WCSPHConfig(LiquidConfig):
             self._check_real("artificial_viscosity", low=0.0, none_ok=True)
         self._check_choice("density_mode", DENSITY_MODES)
         if self.density_diffusion is not None:
-            if self.density_mode != "continuity":
-                raise ValueError(
-                    'WCSPHConfig.density_diffusion is a setting of density_mode="continuity" '
-                    f"(leave it None), got {self.density_diffusion!r} with "
-                    f"density_mode={self.density_mode!r}")
+            self._check_continuity_only("density_diffusion")
             self._check_real("density_diffusion", low=0.0, none_ok=True)
         if self.density_resync is not None:
-            if self.density_mode != "continuity":
-                raise ValueError(
-                    'WCSPHConfig.density_resync is a setting of density_mode="continuity" '
-                    f"(leave it None), got {self.density_resync!r} with "
-                    f"density_mode={self.density_mode!r}")
+            self._check_continuity_only("density_resync")
             self._check_choice("density_resync", DENSITY_RESYNCS)
+
+    def _check_continuity_only(self, name: str) -> None:
+        """A field that only the integrated density reads must stay None with "summation"."""
+        if self.density_mode != "continuity":
+            raise ValueError(
+                f'WCSPHConfig.{name} is a setting of density_mode="continuity" (leave it None), '
+                f"got {getattr(self, name)!r} with density_mode={self.density_mode!r}")
 
     @property
     def effective_artificial_viscosity(self) -> float:

@@ -106,6 +106,13 @@ class WcsphTerms:
 
 
     @ti.func
+    def start_substep(self, s: ti.i32, dt: ti.f32):
+        """What both layouts do first: the resync's shift, the prediction and the grid."""
+        if ti.static(self.resyncs_density):
+            self.take_resync_shift()
+        self.predict_and_find_neighbours(s, dt, self.grid.inverse_cell_size())
+
+    @ti.func
     def take_resync_shift(self):
         """Each cup's mean resync error over the last force pass becomes the shift that this
         substep's prediction adds to its in-cup particles' densities."""
@@ -231,10 +238,7 @@ class WcsphHalfLoops(WcsphTerms, HalfPairLoops):
 
     @ti.func
     def substep_body(self, s: ti.i32, dt: ti.f32):
-        if ti.static(self.resyncs_density):
-            self.take_resync_shift()
-        inv_c = self.grid.inverse_cell_size()
-        self.predict_and_find_neighbours(s, dt, inv_c)
+        self.start_substep(s, dt)
         self.pair_passes(s, dt)
 
     @ti.func

@@ -37,10 +37,7 @@ class WcsphFullLoops(WcsphTerms, FullPairLoops):
 
     @ti.func
     def substep_body(self, s: ti.i32, dt: ti.f32):
-        if ti.static(self.resyncs_density):
-            self.take_resync_shift()
-        inv_c = self.grid.inverse_cell_size()
-        self.predict_and_find_neighbours(s, dt, inv_c)
+        self.start_substep(s, dt)
         self.neighbour_lists()
         if ti.static(not self.integrates_density):
             self.density_loop()

@@ -28,6 +28,9 @@ class Args:
     """Preset: paper or cpu."""
     epochs: int | None = None
     """Epochs (default: the config's)."""
+    rotation_head: str | None = None
+    """rot6d (a regressed 6D rotation) or bins (RVT-2's per-axis euler bins, which keep
+    several modes); default: the preset's."""
     seed: int = 0
     resume: Path | None = None
     """Checkpoint to continue from (same config)."""
@@ -43,6 +46,8 @@ class Args:
 
 def main(args: Args) -> None:
     config = get_config(args.config)
+    if args.rotation_head is not None:
+        config = config.replace(rotation_head=args.rotation_head)
     samples = load_samples(args.data, config)
     if args.eval_data is not None:
         train_samples, eval_samples = samples, load_samples(args.eval_data, config)

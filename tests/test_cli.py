@@ -44,3 +44,11 @@ def test_main_job_names_the_rebuild_command_for_a_missing_or_corrupt_model(tmp_p
         last = out.stderr.strip().splitlines()[-1]
         assert last.startswith("main_job.py: error: the shipped model") , last
         assert "bash scripts/build_model.sh" in last
+
+
+def test_train_keyframe_names_the_valid_rotation_heads() -> None:
+    out = subprocess.run([sys.executable, "scripts/train_keyframe.py", "--data", "/nonexistent",
+                          "--rotation-head", "euler"], capture_output=True, text=True, timeout=300)
+    assert out.returncode != 0 and "Traceback" not in out.stderr, out.stderr[-2000:]
+    last = out.stderr.strip().splitlines()[-1]
+    assert "unknown rotation_head 'euler'; valid: rot6d, bins" in last, last

@@ -26,35 +26,40 @@ from policies.training.training import FitSettings, RunConfig, fit, seed_everyth
 @torch.no_grad()
 def evaluate(model: KeyframePolicy, samples: Sequence[KeyframeSample],
              batch_size: int = 8) -> dict[str, dict[str, float]]:
-    """Translation error (cm), rotation error (deg, geodesic) and gripper accuracy of the
-    predicted keyframes, per demo split and keyframe (``"<split>/<keyframe>"``), per split,
-    and over everything (``"all"``)."""
+    """Translation error (cm) of the final (stage two) and the coarse (stage one) estimate,
+    rotation error (deg, geodesic) and gripper accuracy of the predicted keyframes, per demo
+    split and keyframe (``"<split>/<keyframe>"``), per split, and over everything
+    (``"all"``)."""
     was_training = model.training
     model.eval()
-    rows: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
+    rows: dict[str, list[tuple[float, float, float, float]]] = defaultdict(list)
     for start in range(0, len(samples), batch_size):
         chunk = samples[start:start + batch_size]
         batch = collate(chunk)
         out = model.predict(batch["obs"], batch["phase"])
         trans = torch.linalg.norm(out["pos"].cpu() - batch["target_pos"], dim=-1) * 100.0
+        coarse = torch.linalg.norm(out["coarse_pos"].cpu() - batch["target_pos"], dim=-1) * 100.0
         rot = rotation_error_deg(out["quat"].cpu(), batch["target_quat"])
         grip = (out["gripper"].cpu() == batch["gripper"]).float()
-        for sample, t, r, g in zip(chunk, trans.tolist(), rot.tolist(), grip.tolist()):
+        for sample, *row in zip(chunk, trans.tolist(), rot.tolist(), grip.tolist(),
+                                coarse.tolist()):
             split = sample.meta.get("split") or "unknown"
             for key in (f"{split}/{sample.meta.get('keyframe')}", split, "all"):
-                rows[key].append((t, r, g))
+                rows[key].append(tuple(row))
     model.train(was_training)
-    return {key: {"translation_cm": float(np.mean([v[0] for v in values])),
-                  "rotation_deg": float(np.mean([v[1] for v in values])),
-                  "gripper_accuracy": float(np.mean([v[2] for v in values])),
-                  "count": len(values)}
+    names = ("translation_cm", "rotation_deg", "gripper_accuracy", "coarse_translation_cm")
+    return {key: {**{name: float(np.mean([v[i] for v in values]))
+                     for i, name in enumerate(names)}, "count": len(values)}
             for key, values in sorted(rows.items())}
 
 
 def format_metrics(metrics: dict[str, dict[str, float]]) -> str:
-    lines = [f"{'split/keyframe':<28} {'n':>4} {'trans (cm)':>10} {'rot (deg)':>10} {'grip':>6}"]
+    lines = [f"{'split/keyframe':<28} {'n':>4} {'coarse (cm)':>11} {'trans (cm)':>10} "
+             f"{'rot (deg)':>10} {'grip':>6}"]
     for key, m in metrics.items():
-        lines.append(f"{key:<28} {m['count']:>4d} {m['translation_cm']:>10.2f} "
+        # Metrics saved before the coarse stage was reported have no coarse column.
+        coarse = m.get("coarse_translation_cm", float("nan"))
+        lines.append(f"{key:<28} {m['count']:>4d} {coarse:>11.2f} {m['translation_cm']:>10.2f} "
                      f"{m['rotation_deg']:>10.2f} {m['gripper_accuracy']:>6.2f}")
     return "\n".join(lines)
 

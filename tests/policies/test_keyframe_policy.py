@@ -31,7 +31,7 @@ from policies.keyframe.dataset import (
 from policies.keyframe.inference import KeyframePredictor
 from policies.keyframe.modeling_keyframe import KeyframePolicy, load_checkpoint
 from policies.keyframe.pointcloud import fuse_cameras
-from policies.keyframe.training import train
+from policies.keyframe.training import format_metrics, train
 
 SPLIT, CONFIG_INDEX, SEED = "train", 0, 0
 NAME = f"{SPLIT}_cfg{CONFIG_INDEX:02d}_seed{SEED}"
@@ -175,7 +175,13 @@ def test_checkpoint_round_trip_and_inference_shapes(samples, tmp_path):
     parts = [result.metrics[f"{SPLIT}/{phase}"] for phase in ("grasp", "place")]
     pooled = sum(p["translation_cm"] * p["count"] for p in parts) / sum(p["count"] for p in parts)
     assert result.metrics["all"]["translation_cm"] == pytest.approx(pooled, rel=1e-5)
+    # Each stage's error is reported: the coarse estimate is the stage-one prediction.
     batch = collate(samples)
+    coarse = result.model.eval().predict(batch["obs"], batch["phase"])["coarse_pos"]
+    coarse_cm = torch.linalg.norm(coarse - batch["target_pos"], dim=-1) * 100.0
+    assert result.metrics["all"]["coarse_translation_cm"] == pytest.approx(
+        float(coarse_cm.mean()), rel=1e-4)
+    assert "coarse (cm)" in format_metrics(result.metrics)
     expected = result.model.eval().predict(batch["obs"], batch["phase"])
     loaded, checkpoint = load_checkpoint(result.checkpoint)
     assert checkpoint["config"] == TINY.to_dict() and checkpoint["epoch"] == 1

@@ -2,13 +2,70 @@
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import h5py
+import numpy as np
+
 from fmb_tasks import data_home
 from fmb_tasks.datagen.recording import observation_shapes
+from fmb_tasks.datagen.screening import ScreenSettings
+from fmb_tasks.envs.cup_transport import CONTROL_FREQ
 from fmb_tasks.jobs import JsonlLog
+
+
+def episode_motion(h5_path: Path, control_dt: float = 1.0 / CONTROL_FREQ
+                   ) -> dict[str, Any] | None:
+    """How one recorded demo moved the cup and the liquid: its screening record (peak tilt,
+    spill, surface rise over the freeboard, task success) and the cup's peak acceleration
+    (m/s^2) and jerk (m/s^3) over the transport, from finite differences of the recorded
+    cup positions at the control rate.  None for demos recorded without a plan record."""
+    meta = json.loads(Path(h5_path).with_suffix(".json").read_text())["episodes"][0]
+    fmb = meta.get("fmb", {})
+    screening, segments = fmb.get("screening"), fmb.get("plan", {}).get("segments", {})
+    if not screening or "transport" not in segments or "release" not in segments:
+        return None
+    with h5py.File(h5_path, "r") as f:
+        cup = np.asarray(next(iter(f.values()))["env_states/actors/cup"][:, :3], np.float64)
+    carry = cup[segments["transport"]:segments["release"] + 1]
+    accel = np.diff(carry, 2, axis=0) / control_dt**2
+    jerk = np.diff(carry, 3, axis=0) / control_dt**3
+    screens = ScreenSettings()
+    passes = (screening["max_tilt_deg"] <= screens.max_tilt_deg
+              and screening["spill_fraction"] <= screens.max_spill_fraction
+              and screening["slosh_ratio"] <= screens.max_slosh_ratio)
+    return dict(file=Path(h5_path).name, success=bool(screening["success"]),
+                passes_screens=bool(passes), max_tilt_deg=float(screening["max_tilt_deg"]),
+                spill_fraction=float(screening["spill_fraction"]),
+                slosh_ratio=float(screening["slosh_ratio"]),
+                peak_accel=float(np.linalg.norm(accel, axis=1).max()) if len(accel) else 0.0,
+                peak_horizontal_accel=(float(np.linalg.norm(accel[:, :2], axis=1).max())
+                                       if len(accel) else 0.0),
+                peak_jerk=float(np.linalg.norm(jerk, axis=1).max()) if len(jerk) else 0.0)
+
+
+_MOTION_KEYS = ("max_tilt_deg", "slosh_ratio", "spill_fraction", "peak_accel",
+                "peak_horizontal_accel", "peak_jerk")
+
+
+def motion_summary(files: list[Path]) -> dict[str, Any] | None:
+    """Median, 90th percentile and maximum of each demo's motion (``episode_motion``), the
+    demos that fail the screens or the task, and how many spilled anything."""
+    rows = [row for row in (episode_motion(f) for f in files if f.exists()) if row is not None]
+    if not rows:
+        return None
+    stats = {key: dict(zip(("median", "p90", "max"),
+                           (float(v) for v in np.percentile([r[key] for r in rows],
+                                                            [50, 90, 100]))))
+             for key in _MOTION_KEYS}
+    return dict(demos=len(rows), stats=stats,
+                spilled_any=sum(r["spill_fraction"] > 0 for r in rows),
+                mean_spill_fraction=float(np.mean([r["spill_fraction"] for r in rows])),
+                fail_screens=[r for r in rows if not r["passes_screens"]],
+                fail_task=[r["file"] for r in rows if not r["success"]])
 
 
 def summarize_dataset(folder: Path) -> dict[str, Any]:
@@ -67,6 +124,7 @@ def summarize_dataset(folder: Path) -> dict[str, Any]:
         bytes_on_disk=total_bytes,
         megabytes_per_demo=episode_bytes / 1e6 / max(len(accepted), 1),
         observations={k: [list(shape), dtype] for k, (shape, dtype) in shapes.items()},
+        motion=motion_summary(files),
     )
 
 
@@ -90,6 +148,21 @@ def format_summary(summary: dict[str, Any]) -> str:
     lines += [f"| {row['stage']} | {row['into']} | {row['out']} |" for row in summary["funnel"]]
     lines += ["", "| stage | s per episode |", "|---|---|"]
     lines += [f"| {k} | {v:.2f} |" for k, v in summary["stage_seconds_per_episode"].items()]
+    motion = summary.get("motion")
+    if motion:
+        lines += ["", f"motion of the {motion['demos']} demos (transport: cup acceleration and "
+                  f"jerk from its recorded positions)", "",
+                  "| quantity | median | p90 | max |", "|---|---|---|---|"]
+        for key, stat in motion["stats"].items():
+            lines.append(f"| {key} | {stat['median']:.3g} | {stat['p90']:.3g} | "
+                         f"{stat['max']:.3g} |")
+        fails = ", ".join(f"{r['file']} ({100 * r['spill_fraction']:.1f}% spilled, "
+                          f"{r['max_tilt_deg']:.1f} deg)" for r in motion["fail_screens"])
+        lines += ["", f"spilled anything: {motion['spilled_any']} demos, mean spill "
+                  f"{100 * motion['mean_spill_fraction']:.2f}%",
+                  f"would fail the screens: {len(motion['fail_screens'])}"
+                  + (f": {fails}" if fails else ""),
+                  f"fail the task: {len(motion['fail_task'])}"]
     if summary["observations"]:
         lines += ["", "| observation | shape | dtype |", "|---|---|---|"]
         lines += [f"| {k} | {tuple(s)} | {d} |" for k, (s, d) in summary["observations"].items()]

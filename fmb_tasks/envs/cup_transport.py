@@ -32,6 +32,8 @@ from fmb_tasks.splits import (
     instruction_one_hot,
 )
 
+SIM_FREQ = 100  # Hz, PhysX steps (the liquid steps with each)
+CONTROL_FREQ = 20  # Hz, policy actions
 SPILL_TOLERANCE = 0.05  # success needs less than 5% of the particles spilled (paper)
 UPRIGHT_TOLERANCE_DEG = 10.0  # a placed cup must stand within 10 deg of vertical
 PLACE_HEIGHT_TOLERANCE = 0.01  # m between the cup's outer bottom and the platform top
@@ -145,8 +147,9 @@ class CupTransportEnv(BaseEnv):
     # ------------------------------------------------------------------ configuration --
     @property
     def _default_sim_config(self) -> SimConfig:
-        return SimConfig(sim_freq=100, control_freq=20, gpu_memory_config=GPUMemoryConfig(
-            max_rigid_contact_count=2**21, max_rigid_patch_count=2**19))
+        return SimConfig(sim_freq=SIM_FREQ, control_freq=CONTROL_FREQ,
+                         gpu_memory_config=GPUMemoryConfig(max_rigid_contact_count=2**21,
+                                                           max_rigid_patch_count=2**19))
 
     @property
     def _default_sensor_configs(self) -> list[CameraConfig]:

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from fmb_tasks.datagen import pipeline
+from fmb_tasks.datagen.dataset_summary import episode_motion
 from fmb_tasks.datagen.grasp_planning import plan_grasps
 from fmb_tasks.datagen.pipeline import GenerationSettings, generate
 from fmb_tasks.datagen.planner import Plan, Segment
@@ -360,6 +361,30 @@ def test_dataset_info_summarises_the_folder(generated) -> None:
     assert info["funnel"][-1] == {"stage": "accepted demos", "into": 1, "out": 1}
     assert info["observations"]["obs/sensor_data/front_camera/rgb"][0][1:] == [64, 64, 3]
     assert 0 < info["megabytes_per_demo"] < 4
+    motion = info["motion"]  # the demo's screening record and its carry's kinematics
+    assert motion["demos"] == 1 and motion["fail_screens"] == [] and motion["fail_task"] == []
+    assert 0 < motion["stats"]["peak_accel"]["max"] < 10
+    assert motion["stats"]["peak_horizontal_accel"]["max"] <= motion["stats"]["peak_accel"]["max"]
+
+
+def test_episode_motion_measures_a_known_carry(tmp_path) -> None:
+    dt = 0.05
+    t = np.arange(40) * dt
+    cup = np.zeros((40, 13))
+    cup[:, 0] = 0.5 * 1.5 * t**2  # 1.5 m/s^2 sideways from step 10 to 30, then 0.1 m/s^3 up
+    cup[:, 2] = 0.1 / 6 * t**3
+    with h5py.File(tmp_path / "ep_00000.h5", "w") as f:
+        f.create_dataset("traj_0/env_states/actors/cup", data=cup)
+    screening = dict(success=False, max_tilt_deg=3.0, spill_fraction=0.02, slosh_ratio=0.2)
+    meta = {"episodes": [{"fmb": {"screening": screening,
+                                  "plan": {"segments": {"transport": 10, "release": 30}}}}]}
+    (tmp_path / "ep_00000.json").write_text(json.dumps(meta))
+    row = episode_motion(tmp_path / "ep_00000.h5", dt)
+    # The carry's last state is step 30: t = 1.45 s there, a_z = 0.1 t.
+    assert row["peak_horizontal_accel"] == pytest.approx(1.5, rel=1e-3)
+    assert row["peak_accel"] == pytest.approx(np.hypot(1.5, 0.1 * 1.45), rel=2e-3)
+    assert row["peak_jerk"] == pytest.approx(0.1, rel=2e-2)
+    assert not row["passes_screens"] and not row["success"]  # 2% spilled: over the 1% screen
 
 
 def test_baseline_conversion_path_replays_to_success(generated) -> None:

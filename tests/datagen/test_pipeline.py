@@ -286,6 +286,26 @@ def test_expert_plans_depend_only_on_the_episode(generated) -> None:
     assert plans[0].shape != plans[1].shape or not np.array_equal(plans[0], plans[1])
 
 
+def test_expert_takes_the_pipelines_carry_settings(generated) -> None:
+    """``carry_timing="kinematic"`` gives the expert the liquid-unaware planner's transport,
+    the one the unfiltered demos use: a faster carry than the fluid-aware one of the same
+    episode.  A bad setting fails when the policy is made, naming the valid ones."""
+    from policies.expert import ExpertPolicy
+    from policies.registry import make_policy
+
+    env = pipeline._WORKER["generator"].env
+    steps = {}
+    for timing in ("fluid-aware", "kinematic"):
+        env.reset(seed=3, options={"config_index": 0})
+        expert = ExpertPolicy(carry_timing=timing)
+        expert.reset(env)
+        assert expert.failure is None
+        steps[timing] = len(expert._actions)
+    assert steps["kinematic"] < steps["fluid-aware"], steps
+    with pytest.raises(ValueError, match="valid: fluid-aware, kinematic"):
+        make_policy("expert", carry_timing="fast")
+
+
 def test_joint_space_carry_tilts_the_hand_where_the_cartesian_one_keeps_it(generated) -> None:
     """``carry_path="joint"`` (the cuRobo-like planner of the w/o Traj. Filter ablation) joins
     the same grasp and place by a straight line in joint space: the hand, upright and fixed

@@ -11,11 +11,14 @@ a steady sideways acceleration (``fluid.validation.steady_tilt``, against atan(a
 wall time of those two (settling excluded) over the liquid time they simulate is printed beside.
 
 The reference is DFSPH (Bender & Koschier) with volume-map walls (Bender et al. 2019) of a closed
-cylinder mesh, cubic spline kernel, standard viscosity at water's 1e-6 m^2/s, fixed 1 ms steps,
-0.01 % density and 0.1 % divergence tolerance, one OpenMP thread.  Its walls do not move: the
-reference runs in the cup's frame, where the cup's motion is the liquid's velocity changing by
-minus the cup's at every host step (``CupFrameLiquid``).  Our solvers see the cup move linearly
-within each host step, so that is the same motion.  The reference runs in a subprocess (its
+cylinder mesh, cubic spline kernel, standard viscosity at water's 1e-6 m^2/s (none at the walls),
+fixed 1 ms steps, ten per 10 ms host step, 0.01 % density and 0.1 % divergence tolerance, one
+OpenMP thread.  The solver's and the viscosity's settings sit in the scene's blocks named after
+them (2.16 and later ignore them elsewhere, silently), and ``SplashBackend`` reads them back from
+the loaded simulation and stops if one differs.  Its walls do not move: the reference runs in
+the cup's frame, where the cup's motion is the liquid's velocity changing by minus the cup's at
+every host step (``CupFrameLiquid``).  Our solvers see the cup move linearly within each host
+step, so that is the same motion.  The reference runs in a subprocess (its
 bindings need ``LD_PRELOAD``, and its OpenMP threads stay apart from Taichi's); with
 ``--reference-python`` that subprocess can use another environment's interpreter.
 """
@@ -47,6 +50,13 @@ REFERENCE_DT = 0.001  # s, the reference's fixed time step
 GL_DISPATCH = "/lib/x86_64-linux-gnu/libGLdispatch.so.0"
 WORKER = "_reference-worker"  # argv[1] of the subprocess that runs the reference
 RIM_ABOVE_FILL = 0.05  # m, as fluid_fidelity's cavity: the rim is 5 cm above the fill
+# Particle radii from the walls to the sampled liquid's centres: a gap of two radii.
+START_OFF_WALL = 3
+STOP_AT_NEVER = 1e9  # s, stopAt while the driver steps the reference
+# Scene keys of the settings that SplashBackend reads back, and their parameter ids' names.
+DFSPH_SETTINGS = {"maxError": "MAX_ERROR", "maxErrorV": "MAX_ERROR_V"}
+VISCOSITY_SETTINGS = {"viscosity": "VISCOSITY_COEFFICIENT",
+                      "viscosityBoundary": "VISCOSITY_COEFFICIENT_BOUNDARY"}
 
 
 @dataclass
@@ -56,7 +66,7 @@ class Args:
     schemes: list[str] = field(default_factory=lambda: ["pbf", "wcsph"])
     """Our schemes to run beside the reference (``fluid.SCHEMES``)."""
     spacing: float = 0.005
-    """Particle spacing (m), both solvers (the reference's particle radius is half of it)."""
+    """Particle rest spacing (m), both solvers: the rest volume of a particle is its cube."""
     seconds: float = 2.0
     """Length of the free decay recorded after the cup stops (s)."""
     acceleration: float = 2.0
@@ -66,7 +76,7 @@ class Args:
     """Our liquid at rest before the checks (as fluid_fidelity)."""
     reference_settle_seconds: float = 1.0
     """The reference's settling: its sampled column starts taller than the fill (it is kept
-    one spacing off the wall) and drops; velocities are zeroed every 50 ms over the first 70 %."""
+    off the wall) and drops; velocities are zeroed every 50 ms over the first 70 %."""
     tilt: bool = True
     reference: bool = True
     """Run the reference (off: our schemes only)."""
@@ -103,11 +113,18 @@ class Cylinder:
 
 
 # ------------------------------------------------------------------ the reference's scene
+def particle_radius(spacing: float) -> float:
+    """The reference's particle radius (m) for a liquid of rest spacing ``spacing``: it samples
+    meshes on a lattice of spacing 2 r and gives each particle the volume (2 r)^3 (which
+    ``SplashBackend`` checks: 2.16 gave 0.8 (2 r)^3)."""
+    return spacing / 2
+
+
 def _layout(radius: float, fill: float, spacing: float) -> tuple[float, float, float, float]:
     """(offset, radius, height) of the sampled liquid column and the closed cylinder's
-    height.  The sampling keeps centres half a spacing inside the column's mesh, so with an
-    offset of 1.5 spacings they start two spacings (one kernel support) off the wall and floor."""
-    offset = 1.5 * spacing
+    height.  The sampling keeps centres one particle radius inside the column's mesh, so they
+    start ``START_OFF_WALL`` radii off the wall and floor."""
+    offset = (START_OFF_WALL - 1) * particle_radius(spacing)
     inner = radius - offset
     if inner < 2 * spacing:
         raise ValueError(f"radius {radius} m is too small for spacing {spacing} m")
@@ -129,9 +146,10 @@ def write_scene(folder: str | Path, radius: float, fill: float, spacing: float,
     return the scene file's path.  All paths in it are absolute: SPlisHSPlasH resolves
     relative ones from its interpreter's folder and loads nothing, silently, when that fails.
 
-    The liquid is a volume sampling of a narrower cylinder mesh: particles that start within a
-    kernel support of volume-map walls are thrown off at t = 0.  It is made taller so that it
-    holds the fill's volume, and settles down."""
+    The liquid is a volume sampling of a narrower cylinder mesh, off the walls (their volume
+    map holds the settled liquid about a spacing off them).  It is made taller so that it
+    holds the fill's volume, and settles down; the lattice sampling makes its particle count
+    differ from the fill's volume over spacing^3 by a few per cent."""
     import trimesh
 
     folder = Path(folder).resolve()
@@ -148,29 +166,35 @@ def write_scene(folder: str | Path, radius: float, fill: float, spacing: float,
     wall_path, liquid_path = folder / "wall.obj", folder / "liquid.obj"
     wall.export(wall_path)
     liquid.export(liquid_path)
-    # The volume map's grid spans the mesh's box grown by 8 support radii (2 spacings each) on
-    # every side; cells of 1.5 spacings resolve the wall's volume over a kernel support.
-    margin = 2 * 8 * 2 * spacing
+    # The volume map's grid spans the mesh's box grown by 8 support radii (4 r each) on every
+    # side; cells of 1.5 spacings resolve the wall's volume over a kernel support.
+    margin = 2 * 8 * 4 * particle_radius(spacing)
     cells = [int(math.ceil((size + margin) / (1.5 * spacing)))
              for size in (2 * radius, 2 * radius, height)]
     scene = {
         "Configuration": {
-            "particleRadius": spacing / 2, "timeStepSize": dt, "cflMethod": 0,
+            "particleRadius": particle_radius(spacing), "timeStepSize": dt, "cflMethod": 0,
             "simulationMethod": 4,  # DFSPH
             "gravitation": [0.0, 0.0, -validation.GRAVITY],
-            "maxIterations": 100, "maxError": 0.01, "maxIterationsV": 100, "maxErrorV": 0.1,
-            "enableDivergenceSolver": True,
+            # Since 2.16 a solver's settings are read from the block named after it only; the
+            # same keys at the top level are ignored without a word.
+            "DFSPH": {"maxIterations": 100, "maxError": 0.01,  # per cent
+                      "maxIterationsV": 100, "maxErrorV": 0.1, "enableDivergenceSolver": True},
             "boundaryHandlingMethod": 2,  # volume maps (Bender et al. 2019)
             "kernel": 0, "gradKernel": 0,  # cubic spline
             # Keep particle indices fixed, so a saved state restores particle by particle.
             "enableZSort": False,
-            # Without a GUI the simulator refuses to run unless stopAt > 0; the driver moves it.
+            # Without a GUI the simulator refuses to run unless stopAt > 0.
             "stopAt": dt / 2, "pause": False,
             "enablePartioExport": False, "enableVTKExport": False,
             "enableRigidBodyExport": False, "enableStateExport": False,
         },
         "Materials": [{"id": "Fluid", "density0": 1000.0,
-                       "viscosityMethod": 1, "viscosity": viscosity,  # standard viscosity
+                       # Read from its method's block too: a top-level "viscosity" is ignored
+                       # and the default, 0.01 m^2/s, is 10^4 times water's.  No viscosity
+                       # at the walls (free slip), as fluid.validation's theory assumes.
+                       "viscosityMethod": 1,
+                       "Standard viscosity": {"viscosity": viscosity, "viscosityBoundary": 0.0},
                        # No emitter: its spare particles wait at the origin, on the floor.
                        "maxEmitterParticles": 0}],
         "RigidBodies": [{
@@ -243,6 +267,11 @@ class CupFrameLiquid:
                | ~np.isfinite(x).all(axis=1))
         return np.array([float(out.mean())])
 
+    def particle_volumes(self) -> NDArray[np.float64]:
+        """Each particle's rest volume, ``spacing^3`` (the reference is incompressible to
+        0.01 %)."""
+        return np.full((1, len(self.backend.state()[0])), self.spacing**3)
+
     def cup_wrench(self) -> NDArray[np.float64]:
         return np.full((1, 6), np.nan)  # not measured in the reference
 
@@ -266,15 +295,29 @@ class SplashBackend:
         self.base = sph.Exec.SimulatorBase()
         self.base.init(sceneFile=str(scene), useGui=False, outputDir=str(output))
         self.base.initSimulation()
-        self.model = sph.Simulation.getCurrent().getFluidModel(0)
+        self.simulation = sph.Simulation.getCurrent()
+        self.model = self.simulation.getFluidModel(0)
         self.count = int(self.model.numActiveParticles())
         if self.count == 0:
             raise RuntimeError(f"SPlisHSPlasH loaded no fluid particles from {scene}")
-        # runSimulation builds the boundary simulator (the volume maps) and runs to stopAt;
-        # later steps call timeStepNoGUI with stopAt moved on.
+        check_settings(self.settings(), json.loads(Path(scene).read_text()))
+        # runSimulation builds the boundary simulator (the volume maps) and steps until the
+        # time passes stopAt (one step).  timeStepNoGUI takes one step per call, and none once
+        # the time is past stopAt, so stopAt goes out of the way for the driver's steps.
         self.base.runSimulation()
+        self.base.setValueFloat(self.base.STOP_AT, STOP_AT_NEVER)
         self.time = self.sph.TimeManager.getCurrent()
         self.dt = float(self.time.getTimeStepSize())
+
+    def settings(self) -> dict[str, float | str]:
+        """The loaded scene's solver settings, as the simulator holds them."""
+        step, viscosity = self.simulation.getTimeStep(), self.model.getViscosityBase()
+        return {"method": type(step).__name__, "viscosity_method": type(viscosity).__name__,
+                "particle_volume": float(self.model.getVolume(0)),
+                **{key: float(step.getValueFloat(getattr(type(step), name)))
+                   for key, name in DFSPH_SETTINGS.items()},
+                **{key: float(viscosity.getValueFloat(getattr(type(viscosity), name)))
+                   for key, name in VISCOSITY_SETTINGS.items()}}
 
     def _field(self, name: str) -> NDArray[np.float64]:
         return np.asarray(self.model.getFieldBuffer(name))[: self.count]
@@ -288,12 +331,34 @@ class SplashBackend:
             self.model.setVelocity(i, velocities[i])
 
     def advance(self, seconds: float) -> None:
-        # timeStepNoGUI steps while the time is below stopAt; half a step of margin makes it
-        # exactly round(seconds / dt) steps whatever the float time's rounding.
-        steps = max(1, int(round(seconds / self.dt)))
-        self.base.setValueFloat(self.base.STOP_AT,
-                                float(self.time.getTime()) + (steps - 0.5) * self.dt)
-        self.base.timeStepNoGUI()
+        for _ in range(max(1, int(round(seconds / self.dt)))):
+            if not self.base.timeStepNoGUI():
+                raise RuntimeError("SPlisHSPlasH took no step: its time is past stopAt")
+
+
+def check_settings(held: dict[str, Any], scene: dict[str, Any]) -> None:
+    """Raise unless the simulator holds the scene's DFSPH and viscosity settings and the
+    particle volume that ``particle_radius`` assumes: a key it does not know, or one in the
+    wrong block, leaves its default in place silently."""
+    solver = scene["Configuration"]["DFSPH"]
+    material = scene["Materials"][0]["Standard viscosity"]
+    radius = scene["Configuration"]["particleRadius"]
+    wanted = {"method": "TimeStepDFSPH", "viscosity_method": "Viscosity_Standard",
+              "particle_volume": (2 * radius) ** 3,
+              **{key: float(solver[key]) for key in DFSPH_SETTINGS},
+              **{key: float(material[key]) for key in VISCOSITY_SETTINGS}}
+
+    def same(held: Any, value: str | float) -> bool:  # its floats are single precision
+        if isinstance(value, str):
+            return held == value
+        return isinstance(held, float) and math.isclose(held, value, rel_tol=1e-6,
+                                                        abs_tol=1e-12)
+
+    wrong = {key: (held.get(key), value) for key, value in wanted.items()
+             if not same(held.get(key), value)}
+    if wrong:
+        raise RuntimeError("SPlisHSPlasH did not take the scene's settings (held, scene): "
+                           + ", ".join(f"{key} {pair}" for key, pair in wrong.items()))
 
 
 def settle_reference(sim: CupFrameLiquid, seconds: float, dt: float) -> None:
@@ -350,14 +415,20 @@ def ours(cylinder: Cylinder, scheme: str, args: Args) -> Row:
     return measure(sim, cylinder, scheme, args, DT)
 
 
-def reference_rows(args: Args, workdir: Path) -> list[Row]:
-    """The reference's rows, one subprocess (``WORKER``) per cylinder: a second scene in one
-    process fails (SPlisHSPlasH keeps its simulation in process-wide singletons)."""
-    env = dict(os.environ, OMP_NUM_THREADS=str(args.threads),
+def reference_environment(threads: int = 1) -> dict[str, str]:
+    """The environment of a subprocess that imports pysplishsplash and this repository."""
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads),
                PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1]),
                                            os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     if Path(GL_DISPATCH).exists():
         env["LD_PRELOAD"] = " ".join(filter(None, [GL_DISPATCH, env.get("LD_PRELOAD")]))
+    return env
+
+
+def reference_rows(args: Args, workdir: Path) -> list[Row]:
+    """The reference's rows, one subprocess (``WORKER``) per cylinder: a second scene in one
+    process fails (SPlisHSPlasH keeps its simulation in process-wide singletons)."""
+    env = reference_environment(args.threads)
     python = args.reference_python or sys.executable
     rows = []
     for index, text in enumerate(args.cylinders):

@@ -6,6 +6,8 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -29,6 +31,12 @@ def test_scene_paths_are_absolute_and_the_liquid_starts_off_the_wall(tmp_path: P
     assert config["stopAt"] > 0  # without a GUI the simulator refuses stopAt <= 0
     assert config["particleRadius"] == pytest.approx(spacing / 2)
     assert config["gravitation"] == [0.0, 0.0, pytest.approx(-9.81)]
+    # The solver's and the viscosity's settings only count in the blocks named after them.
+    assert config["DFSPH"]["maxError"] == pytest.approx(0.01)
+    assert not {"maxError", "maxErrorV", "maxIterations", "viscosity"} & set(config)
+    material = scene["Materials"][0]
+    assert "viscosity" not in material
+    assert material["Standard viscosity"]["viscosity"] == pytest.approx(1e-6)
     wall_file = Path(scene["RigidBodies"][0]["geometryFile"])
     liquid_file = Path(scene["FluidModels"][0]["particleFile"])
     assert wall_file.is_absolute() and liquid_file.is_absolute()
@@ -39,12 +47,34 @@ def test_scene_paths_are_absolute_and_the_liquid_starts_off_the_wall(tmp_path: P
     height = reference_sph.cylinder_height(radius, fill, spacing)
     assert wall.bounds[0] == pytest.approx([-radius, -radius, 0.0], abs=1e-4)
     assert wall.bounds[1][2] == pytest.approx(height)
-    # Centres sit half a spacing inside the liquid's mesh: two spacings off wall and floor.
+    # Centres sit a particle radius inside the liquid's mesh: three radii off wall and floor.
     lo, hi = liquid.bounds
-    assert radius - hi[0] == pytest.approx(1.5 * spacing, abs=1e-4)
-    assert lo[2] == pytest.approx(1.5 * spacing)
+    assert reference_sph.START_OFF_WALL == 3
+    assert radius - hi[0] == pytest.approx(spacing, abs=1e-4)
+    assert lo[2] == pytest.approx(spacing)
     assert hi[2] < height
     assert liquid.volume == pytest.approx(math.pi * radius**2 * fill, rel=0.01)
+
+
+def _held(**changes: object) -> dict[str, object]:
+    """What SplashBackend.settings() reads from a simulation that took the scene as written."""
+    held = {"method": "TimeStepDFSPH", "viscosity_method": "Viscosity_Standard",
+            "particle_volume": 1.25e-7, "maxError": 0.009999999776482582,
+            "maxErrorV": 0.10000000149011612, "viscosity": 9.999999974752427e-07,
+            "viscosityBoundary": 0.0}
+    return held | changes
+
+
+def test_settings_the_simulator_did_not_take_are_refused(tmp_path: Path) -> None:
+    scene = json.loads(reference_sph.write_scene(tmp_path, 0.035, 0.07, 0.005).read_text())
+    reference_sph.check_settings(_held(), scene)  # single precision is close enough
+    # 2.19 with top-level keys: its default standard viscosity, 10^4 times water's.
+    with pytest.raises(RuntimeError, match="viscosity"):
+        reference_sph.check_settings(_held(viscosity=0.009999999776482582), scene)
+    with pytest.raises(RuntimeError, match="particle_volume"):  # 0.8 (2 r)^3, before 2.19
+        reference_sph.check_settings(_held(particle_volume=1e-7), scene)
+    with pytest.raises(RuntimeError, match="method"):
+        reference_sph.check_settings(_held(method="TimeStepWCSPH"), scene)
 
 
 def test_too_narrow_a_cylinder_is_refused(tmp_path: Path) -> None:
@@ -82,6 +112,7 @@ def test_cup_frame_keeps_free_particles_still_in_the_world() -> None:
         sim.step(_pose(0.5 * 2.0 * t**2, 0.01 * math.sin(20 * t)), dt)
         np.testing.assert_allclose(sim.positions()[0], start, atol=1e-12)
     assert sim.positions().shape == (1, 50, 3) and sim.num_active()[0] == 50
+    np.testing.assert_allclose(sim.particle_volumes(), np.full((1, 50), 0.005**3))
     # In the cup's frame they drift backwards by the cup's 3.8 cm: still in a 20 cm radius,
     # about half of them out of a 3.5 cm one.
     assert sim.spilled_fraction()[0] == 0.0
@@ -98,3 +129,39 @@ def test_cylinder_argument() -> None:
     for bad in ("0.035", "a:b", "0:0.07"):
         with pytest.raises(ValueError, match="RADIUS:FILL|positive"):
             reference_sph.Cylinder.parse(bad)
+
+
+# Run in a subprocess of an interpreter that has pysplishsplash (FMB_REFERENCE_PYTHON, default
+# this one): its bindings need LD_PRELOAD, and a process holds one scene.
+_LOADED_SCENE = """
+import importlib.util, sys
+import numpy as np
+spec = importlib.util.spec_from_file_location("reference_sph", sys.argv[1])
+ref = importlib.util.module_from_spec(spec)
+sys.modules["reference_sph"] = ref
+spec.loader.exec_module(ref)
+scene = ref.write_scene(sys.argv[2], 0.04, 0.04, 0.01)
+backend = ref.SplashBackend(scene, ref.Path(sys.argv[2]) / "output")
+start = backend.time.getTime()
+backend.advance(0.01)
+x, v = backend.state()
+print(backend.time.getTime() - start, backend.dt, len(x), np.isfinite(x).all(), x[:, 2].min())
+"""
+
+
+def test_the_reference_takes_the_scene_and_steps_a_host_step_in_its_own_steps(
+        tmp_path: Path) -> None:
+    python = os.environ.get("FMB_REFERENCE_PYTHON", sys.executable)
+    env = reference_sph.reference_environment()
+    if subprocess.run([python, "-c", "import pysplishsplash"], env=env,
+                      capture_output=True).returncode != 0:
+        pytest.skip(f"pysplishsplash is not importable by {python} (FMB_REFERENCE_PYTHON)")
+    done = subprocess.run([python, "-c", _LOADED_SCENE, str(_PATH), str(tmp_path)], env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    # SplashBackend raised nothing, so the simulator holds the scene's settings; 10 ms took
+    # ten of its 1 ms steps (timeStepNoGUI takes one per call).
+    elapsed, dt, count, finite, lowest = done.stdout.split()[-5:]
+    assert float(dt) == pytest.approx(0.001)
+    assert float(elapsed) == pytest.approx(0.01, abs=1e-6)
+    assert int(count) > 100 and finite == "True" and float(lowest) > 0

@@ -50,12 +50,13 @@ class Args:
     filter: bool = True
     """Tilt and fluid screens; --no-filter keeps every kinematically feasible plan."""
     carry_timing: str = "fluid-aware"
-    """fluid-aware (the transport bounds the liquid's surface tilt and the hand's jerk) or
-    kinematic (arm limits only, as a planner that knows nothing of the liquid)."""
+    """fluid-aware (the transport bounds the liquid's surface tilt and the hand's jerk),
+    kinematic (arm limits only at half the acceleration, as a planner that knows nothing of
+    the liquid) or panda-limits (the arm's full datasheet limits)."""
     carry_path: str = "cartesian"
     """cartesian (the hand's orientation fixed, the cup upright) or joint (a straight line in
     joint space between lift and descent: the cup tilts, as under a planner without an
-    orientation constraint; needs --carry-timing kinematic)."""
+    orientation constraint; needs a carry timing other than fluid-aware)."""
     judge: str = "geometric"
     """geometric (offline, deterministic) or openai (an OpenAI-compatible VLM server)."""
     judge_url: str | None = None

@@ -349,9 +349,10 @@ def merge_episodes(out: Path, logs: list[EpisodeLog]) -> Path | None:
 
 
 def default_out(settings: GenerationSettings) -> Path:
-    """``$FMB_DATA_DIR/demos/<split>-<obs mode>[-<size>][-kinematic][-joint][-unfiltered]``."""
+    """``$FMB_DATA_DIR/demos/<split>-<obs mode>[-<size>][-<carry timing>][-joint]
+    [-unfiltered]``, the timing named unless it is the default fluid-aware one."""
     size = f"-{settings.camera_size}" if settings.obs_mode in ("rgbd", "pointcloud") else ""
-    timing = "-kinematic" if settings.carry_timing == "kinematic" else ""
+    timing = f"-{settings.carry_timing}" if settings.carry_timing != "fluid-aware" else ""
     timing += "-joint" if settings.carry_path == "joint" else ""
     screens = "" if settings.filter else "-unfiltered"
     return (data_home.data_dir() / "demos"

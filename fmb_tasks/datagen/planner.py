@@ -46,6 +46,7 @@ ARM_DOF = 7
 # Panda datasheet limits (rad/s, rad/s^2), the same numbers mplib reads from the URDF/SRDF.
 PANDA_VELOCITY = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 PANDA_ACCELERATION = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+PANDA_JERK = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])  # rad/s^3
 
 
 def _default_free() -> TimingLimits:
@@ -71,9 +72,19 @@ def _kinematic_carry() -> TimingLimits:
                         max_joint_jerk=200.0, smoothing_time=0.05)
 
 
+def _panda_limits_carry() -> TimingLimits:
+    """The carry as fast as the Panda's datasheet allows: full joint velocity and
+    acceleration, the smallest joint's jerk limit for every joint, short smoothing.  The
+    upper end of what a liquid-unaware planner can do to the cup."""
+    return TimingLimits(joint_velocity=PANDA_VELOCITY, joint_acceleration=PANDA_ACCELERATION,
+                        max_joint_jerk=float(PANDA_JERK.min()), smoothing_time=0.01)
+
+
 #: How the transport is timed: ``fluid-aware`` (surface-tilt and hand-jerk bounds, the
-#: default) or ``kinematic`` (arm limits only, the "w/o Traj. Filter" ablation's planner).
-CARRY_TIMINGS = ("fluid-aware", "kinematic")
+#: default), ``kinematic`` (arm limits only, at half the acceleration: the "w/o Traj.
+#: Filter" ablation's planner) or ``panda-limits`` (the arm's full datasheet limits).
+CARRY_TIMINGS = ("fluid-aware", "kinematic", "panda-limits")
+_LIQUID_UNAWARE = {"kinematic": _kinematic_carry, "panda-limits": _panda_limits_carry}
 #: The transport's path: ``cartesian`` (one curve with the hand's orientation fixed, the
 #: default) or ``joint`` (a straight line in joint space between the lift and the descent, as
 #: a planner without an orientation constraint gives it: the held cup tilts on the way).
@@ -104,10 +115,11 @@ def check_carry(carry_timing: str, carry_path: str) -> None:
                          f"{', '.join(CARRY_TIMINGS)}")
     if carry_path not in CARRY_PATHS:
         raise ValueError(f"unknown carry path {carry_path!r}; valid: {', '.join(CARRY_PATHS)}")
-    if carry_path == "joint" and carry_timing != "kinematic":
+    if carry_path == "joint" and carry_timing not in _LIQUID_UNAWARE:
         # The surface-tilt bound is a constraint along a Cartesian curve; a joint line has none.
+        valid = " or ".join(map(repr, _LIQUID_UNAWARE))
         raise ValueError(f"carry path 'joint' has no Cartesian curve to bound the surface tilt "
-                         f"on; valid with it: carry timing 'kinematic', got {carry_timing!r}")
+                         f"on; valid with it: carry timing {valid}, got {carry_timing!r}")
 
 
 def planner_settings(carry_timing: str = "fluid-aware",
@@ -115,8 +127,9 @@ def planner_settings(carry_timing: str = "fluid-aware",
     """Planner settings with the transport timed as ``carry_timing`` (see CARRY_TIMINGS)
     along a ``carry_path`` (see CARRY_PATHS)."""
     check_carry(carry_timing, carry_path)
-    if carry_timing == "kinematic":
-        return PlannerSettings(carry_limits=_kinematic_carry(), carry_path=carry_path)
+    if carry_timing in _LIQUID_UNAWARE:
+        return PlannerSettings(carry_limits=_LIQUID_UNAWARE[carry_timing](),
+                               carry_path=carry_path)
     return PlannerSettings()
 
 

@@ -86,9 +86,12 @@ def test_carry_settings_name_their_folder_and_old_datasets_still_resume(tmp_path
     joint = replace(kinematic, carry_path="joint")
     assert pipeline.default_out(joint).name == "train-rgbd-64-kinematic-joint-unfiltered"
     assert pipeline.default_out(SETTINGS).name == "train-rgbd-64"
-    with pytest.raises(ValueError, match="valid: fluid-aware, kinematic"):
+    fastest = replace(joint, carry_timing="panda-limits")
+    assert pipeline.default_out(fastest).name == "train-rgbd-64-panda-limits-joint-unfiltered"
+    with pytest.raises(ValueError, match="valid: fluid-aware, kinematic, panda-limits"):
         replace(SETTINGS, carry_timing="fast").validate()
-    with pytest.raises(ValueError, match="valid with it: carry timing 'kinematic'"):
+    with pytest.raises(ValueError,
+                       match="valid with it: carry timing 'kinematic' or 'panda-limits'"):
         replace(SETTINGS, carry_path="joint").validate()
     # A dataset made before the settings existed has the default carry timing and path.
     old = {k: v for k, v in json.loads(json.dumps(asdict(SETTINGS))).items()
@@ -289,20 +292,25 @@ def test_expert_plans_depend_only_on_the_episode(generated) -> None:
 def test_expert_takes_the_pipelines_carry_settings(generated) -> None:
     """``carry_timing="kinematic"`` gives the expert the liquid-unaware planner's transport,
     the one the unfiltered demos use: a faster carry than the fluid-aware one of the same
-    episode.  A bad setting fails when the policy is made, naming the valid ones."""
-    from policies.expert import ExpertPolicy
+    episode; "panda-limits" (the arm's full limits) accelerates harder still.  A bad setting
+    fails when the policy is made, naming the valid ones."""
+    from policies.expert import ExpertPolicy, plan_transport
     from policies.registry import make_policy
 
     env = pipeline._WORKER["generator"].env
-    steps = {}
-    for timing in ("fluid-aware", "kinematic"):
+    steps, peak = {}, {}
+    for timing in ("fluid-aware", "kinematic", "panda-limits"):
         env.reset(seed=3, options={"config_index": 0})
         expert = ExpertPolicy(carry_timing=timing)
         expert.reset(env)
         assert expert.failure is None
-        steps[timing] = len(expert._actions)
+        plan, _ = plan_transport(env, expert.grasps_to_plan, timing)
+        np.testing.assert_array_equal(plan.actions(), expert._actions)
+        steps[timing] = plan.num_steps
+        peak[timing] = plan.carry_peak["joint_acceleration"]
     assert steps["kinematic"] < steps["fluid-aware"], steps
-    with pytest.raises(ValueError, match="valid: fluid-aware, kinematic"):
+    assert peak["panda-limits"] > peak["kinematic"] > peak["fluid-aware"], peak
+    with pytest.raises(ValueError, match="valid: fluid-aware, kinematic, panda-limits"):
         make_policy("expert", carry_timing="fast")
 
 

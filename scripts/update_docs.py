@@ -51,9 +51,12 @@ TABLES: dict[str, Table] = {
         files=("docs/liquid.md",),
         runs=(("results/expert_wcsph_s0", "expert, fluid-aware carry (privileged), WCSPH"),
               ("results/expert_kinjoint_s0",
-               "expert, kinematic joint carry (privileged), WCSPH")),
-        intro=("Both rows are the planner expert (privileged); the second times and shapes "
-               "the transport as the w/o Traj. Filter demos are made."),
+               "expert, kinematic joint carry (privileged), WCSPH"),
+              ("results/expert_pandalimits_s0",
+               "expert, panda-limits joint carry (privileged), WCSPH")),
+        intro=("All rows are the planner expert (privileged); the second times and shapes "
+               "the transport as the w/o Traj. Filter demos are made, the third at the arm's "
+               "full limits."),
     ),
 }
 
